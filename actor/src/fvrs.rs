@@ -1,0 +1,195 @@
+//! FieldVisionRockSample FVRS(n, k) (Ross, Pineau, Paquet & Chaib-draa 2008;
+//! environments.md Section 2).
+//!
+//! RockSample without Check actions: after every action the robot reads all k rocks at once
+//! from its new cell, each bit right with probability `(1 + 2^(-d_i/d0)) / 2`, independently.
+//! Two variants fix the policy input (Table B.1): `full` sees the true rock states (so the
+//! input is Markov), `noise` sees the last `history_length` noisy readings, newest first.
+
+use std::sync::Arc;
+
+use protocol::{Draw, EnvSpec};
+use serde::{Deserialize, Serialize};
+
+use crate::env::{Env, EnvRng, EpisodeClock, Step};
+use crate::history::History;
+use crate::rocks::{RockGrid, RockState, action};
+
+/// What the policy input holds besides the position.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Variant {
+    /// The current rock states, +1 good / -1 bad (a collected rock reads bad).
+    Full,
+    /// The last `history_length` noisy k-bit readings.
+    Noise,
+}
+
+/// Number of FVRS actions: N, E, S, W, Sample.
+pub const N_ACTIONS: usize = 5;
+
+/// FVRS(n, k) with its input encoder.
+#[derive(Clone, Debug)]
+pub struct Fvrs {
+    grid: Arc<RockGrid>,
+    spec: EnvSpec,
+    variant: Variant,
+    reward_scale: f64,
+    state: RockState,
+    /// Noisy readings, bit i = rock i read good. Unused by the `full` variant.
+    readings: History<u32>,
+    clock: EpisodeClock,
+}
+
+impl Fvrs {
+    /// `spec` must have been made by [`Fvrs::spec_for`] for this grid and variant.
+    pub fn new(
+        grid: Arc<RockGrid>,
+        spec: EnvSpec,
+        variant: Variant,
+        history_length: usize,
+    ) -> Self {
+        let reward_scale = spec.reward_scale;
+        let clock = EpisodeClock::new(spec.horizon);
+        let state = grid.start_state(0);
+        Self {
+            grid,
+            spec,
+            variant,
+            reward_scale,
+            state,
+            readings: History::new(history_length),
+            clock,
+        }
+    }
+
+    /// The spec of FVRS on `grid`: one-hot x + one-hot y + k values (full) or
+    /// `history_length * k` values (noise); 5 actions.
+    pub fn spec_for(
+        id: &str,
+        grid: &RockGrid,
+        variant: Variant,
+        history_length: usize,
+        discount: f64,
+        horizon: Option<u32>,
+        reward_scale: f64,
+    ) -> EnvSpec {
+        let rows = match variant {
+            Variant::Full => 1,
+            Variant::Noise => history_length,
+        };
+        EnvSpec {
+            id: id.to_string(),
+            input_dim: 2 * grid.n() + rows * grid.k(),
+            n_actions: N_ACTIONS,
+            discount,
+            horizon,
+            reward_scale,
+        }
+    }
+
+    pub fn state(&self) -> &RockState {
+        &self.state
+    }
+
+    pub fn variant(&self) -> Variant {
+        self.variant
+    }
+
+    /// Puts the env in `state` with no readings yet, for tests and analyses.
+    pub fn set_state(&mut self, state: RockState) {
+        self.state = state;
+        self.readings.clear();
+        self.clock.restart();
+    }
+
+    pub fn grid(&self) -> &RockGrid {
+        &self.grid
+    }
+
+    /// The latest noisy reading (bit i = rock i read good), if any.
+    pub fn last_reading(&self) -> Option<u32> {
+        self.readings.newest_first().next()
+    }
+
+    /// Reads every rock from the robot's cell, each bit drawn independently.
+    pub fn read_rocks(&self, rng: &mut EnvRng) -> u32 {
+        let s = &self.state;
+        let truth = s.readable_good();
+        let mut reading = 0;
+        for rock in 0..self.grid.k() {
+            let correct = rng.chance(self.grid.accuracy(s.x, s.y, rock));
+            let good = (truth >> rock) & 1 == 1;
+            reading |= u32::from(good == correct) << rock;
+        }
+        reading
+    }
+
+    fn observe(&mut self, rng: &mut EnvRng) {
+        // The full variant's input is the true state: no reading to draw.
+        if self.variant == Variant::Noise {
+            let reading = self.read_rocks(rng);
+            self.readings.push(reading);
+        }
+    }
+}
+
+#[inline]
+fn sign(bit: u32) -> f32 {
+    if bit & 1 == 1 { 1.0 } else { -1.0 }
+}
+
+impl Env for Fvrs {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, rng: &mut EnvRng) {
+        self.state = self.grid.start_state(rng.coins() as u32);
+        self.readings.clear();
+        self.clock.restart();
+        self.observe(rng);
+    }
+
+    fn step(&mut self, action: usize, rng: &mut EnvRng) -> Step {
+        debug_assert!(action < N_ACTIONS);
+        let outcome = self.grid.act(&mut self.state, action);
+        if !outcome.terminated {
+            self.observe(rng);
+        }
+        Step {
+            reward: (outcome.reward * self.reward_scale) as f32,
+            terminated: outcome.terminated,
+            truncated: self.clock.tick(outcome.terminated),
+        }
+    }
+
+    fn legal_actions(&self, legal: &mut [bool]) {
+        self.grid.legal_moves(&self.state, legal);
+    }
+
+    fn write_input(&self, input: &mut [f32]) {
+        let (n, k) = (self.grid.n(), self.grid.k());
+        self.grid.write_position(&self.state, input);
+        let rest = &mut input[2 * n..];
+        match self.variant {
+            Variant::Full => {
+                let truth = self.state.readable_good();
+                for (rock, v) in rest[..k].iter_mut().enumerate() {
+                    *v = sign(truth >> rock);
+                }
+            }
+            Variant::Noise => {
+                rest.fill(0.0);
+                for (row, reading) in rest.chunks_exact_mut(k).zip(self.readings.newest_first()) {
+                    for (rock, v) in row.iter_mut().enumerate() {
+                        *v = sign(reading >> rock);
+                    }
+                }
+            }
+        }
+    }
+}
+
+// The action indices FVRS shares with RockSample.
+const _: () = assert!(action::SAMPLE + 1 == N_ACTIONS);

@@ -1,0 +1,187 @@
+//! `actor`: inspect an environment or roll out a baseline policy in it.
+//!
+//! Exit codes: 0 success, 2 bad input (an unknown env id, a bad option or flag), 1 anything
+//! else.
+
+use std::process::ExitCode;
+
+use actor::rollout::{BaselinePolicy, RolloutReport};
+use actor::{AnyEnv, Env, EnvConfig, make_env};
+use clap::{Parser, Subcommand};
+use serde::Serialize;
+
+#[derive(Parser)]
+#[command(name = "actor", version, about = "Steps the COPS environments.")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Args)]
+struct EnvArgs {
+    /// Environment id (see `actor info --help` for the list).
+    #[arg(long, value_name = "ID")]
+    env: String,
+    /// Sets an environment option, e.g. `--set smell=manhattan` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    options: Vec<String>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Prints the environment's spec: input_dim, n_actions, discount, horizon, reward_scale.
+    #[command(after_help = format!("Environment ids: {}", actor::ENV_IDS.join(", ")))]
+    Info {
+        #[command(flatten)]
+        env: EnvArgs,
+        /// Prints one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Runs a baseline policy and prints the mean and standard error of the return, the
+    /// discounted return and the episode length, and the fraction of episodes terminated.
+    Rollout {
+        #[command(flatten)]
+        env: EnvArgs,
+        #[arg(long, value_enum)]
+        policy: BaselinePolicy,
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        episodes: u64,
+        #[arg(long)]
+        seed: u64,
+        /// Episode cap in steps; defaults to the env's own horizon; 0 means no cap.
+        #[arg(long)]
+        horizon: Option<u32>,
+        /// Prints one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// An error the user made: reported on one line, exit code 2.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct UsageError(String);
+
+/// Builds the env from `--env`, `--set` and an optional horizon override.
+fn build_env(args: &EnvArgs, horizon: Option<u32>) -> Result<AnyEnv, UsageError> {
+    let mut table = toml::Table::new();
+    table.insert("id".into(), toml::Value::String(args.env.clone()));
+    for option in &args.options {
+        let (key, value) = option
+            .split_once('=')
+            .ok_or_else(|| UsageError(format!("--set `{option}`: expected KEY=VALUE")))?;
+        // A value is read as TOML (numbers, booleans), or else taken as a string.
+        let value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        table.insert(key.trim().to_string(), value);
+    }
+    if let Some(h) = horizon {
+        table.insert("horizon".into(), toml::Value::Integer(i64::from(h)));
+    }
+    let config: EnvConfig = table
+        .try_into()
+        .map_err(|e: toml::de::Error| UsageError(format!("--set: {}", e.message().trim())))?;
+    make_env(&config).map_err(|e| UsageError(e.to_string()))
+}
+
+#[derive(Serialize)]
+struct InfoReport<'a> {
+    env: &'a str,
+    input_dim: usize,
+    n_actions: usize,
+    discount: f64,
+    /// 0 means no cap.
+    horizon: u32,
+    reward_scale: f64,
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Info { env, json } => {
+            let env = build_env(&env, None)?;
+            let spec = env.spec();
+            let report = InfoReport {
+                env: &spec.id,
+                input_dim: spec.input_dim,
+                n_actions: spec.n_actions,
+                discount: spec.discount,
+                horizon: spec.horizon.unwrap_or(0),
+                reward_scale: spec.reward_scale,
+            };
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                println!("env           {}", report.env);
+                println!("input_dim     {}", report.input_dim);
+                println!("n_actions     {}", report.n_actions);
+                println!("discount      {}", report.discount);
+                println!("horizon       {}", horizon_text(report.horizon));
+                println!("reward_scale  {}", report.reward_scale);
+            }
+        }
+        Command::Rollout {
+            env,
+            policy,
+            episodes,
+            seed,
+            horizon,
+            json,
+        } => {
+            let env = build_env(&env, horizon)?;
+            let episodes = usize::try_from(episodes)?;
+            let r = RolloutReport::new(&env, policy, episodes, seed);
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "env {}  policy {}  episodes {}  seed {}  horizon {}",
+                    r.env,
+                    r.policy.name(),
+                    r.episodes,
+                    r.seed,
+                    horizon_text(r.horizon)
+                );
+                println!(
+                    "return             {:.4} +- {:.4}",
+                    r.return_mean, r.return_stderr
+                );
+                println!(
+                    "discounted return  {:.4} +- {:.4}",
+                    r.disc_return_mean, r.disc_return_stderr
+                );
+                println!(
+                    "episode length     {:.4} +- {:.4}",
+                    r.length_mean, r.length_stderr
+                );
+                println!("terminated         {:.4}", r.terminated_frac);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn horizon_text(horizon: u32) -> String {
+    if horizon == 0 {
+        "none".into()
+    } else {
+        horizon.to_string()
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            if e.is::<UsageError>() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}

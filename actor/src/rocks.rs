@@ -1,0 +1,299 @@
+//! The grid, rocks, moves and sensor shared by RockSample and FieldVisionRockSample
+//! (environments.md Sections 1 and 2).
+//!
+//! Both environments put a robot on an `n x n` grid with `k` rocks of unknown type; they
+//! differ only in how the robot senses the rocks (one Check action per rock, or a noisy
+//! reading of all rocks after every step). What they share lives here: the five layouts, the
+//! move and Sample rules with their rewards, and the sensor accuracy table.
+
+use protocol::Chance;
+use serde::{Deserialize, Serialize};
+
+/// Rewards in standard units (environments.md Section 1.2); the env multiplies them by its
+/// `reward_scale` before they leave the actor.
+pub mod reward {
+    /// East from the last column: the robot leaves the grid, episode over.
+    pub const EXIT: f64 = 10.0;
+    /// North, South or West across the grid edge.
+    pub const EDGE: f64 = -100.0;
+    /// Sample on a good rock not yet collected.
+    pub const GOOD_SAMPLE: f64 = 10.0;
+    /// Sample on a bad rock not yet collected.
+    pub const BAD_SAMPLE: f64 = -10.0;
+    /// Sample on a cell without a rock, or on a rock already collected.
+    pub const EMPTY_SAMPLE: f64 = -100.0;
+}
+
+/// Action indices shared by both environments; RockSample's Check(i) is `CHECK_BASE + i`.
+pub mod action {
+    pub const NORTH: usize = 0;
+    pub const EAST: usize = 1;
+    pub const SOUTH: usize = 2;
+    pub const WEST: usize = 3;
+    pub const SAMPLE: usize = 4;
+    pub const CHECK_BASE: usize = 5;
+}
+
+/// What a move across the North, South or West edge does.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EdgeRule {
+    /// -100 and the episode ends (the thesis; the authors' own model).
+    #[default]
+    Terminate,
+    /// -100 and the robot stays where it is (POMCP, DESPOT).
+    Stay,
+}
+
+/// A grid size, its start cell and its rock cells, rock `i` at `rocks[i]`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Layout {
+    pub n: usize,
+    pub start: (usize, usize),
+    pub rocks: Vec<(usize, usize)>,
+}
+
+/// The layouts of environments.md Section 1.1, as `(n, k, start, rocks)`.
+const LAYOUTS: [(usize, usize, (usize, usize), &[(usize, usize)]); 5] = [
+    (4, 4, (0, 2), &[(3, 1), (2, 1), (1, 3), (1, 0)]),
+    (5, 5, (0, 2), &[(2, 4), (0, 4), (3, 3), (2, 2), (4, 1)]),
+    (
+        5,
+        7,
+        (0, 2),
+        &[(1, 0), (2, 1), (1, 2), (2, 2), (4, 2), (0, 3), (3, 4)],
+    ),
+    (
+        7,
+        8,
+        (0, 3),
+        &[
+            (2, 0),
+            (0, 1),
+            (3, 1),
+            (6, 3),
+            (2, 4),
+            (3, 4),
+            (5, 5),
+            (1, 6),
+        ],
+    ),
+    (
+        11,
+        11,
+        (0, 5),
+        &[
+            (0, 3),
+            (0, 7),
+            (1, 8),
+            (2, 4),
+            (3, 3),
+            (3, 8),
+            (4, 3),
+            (5, 8),
+            (6, 1),
+            (9, 3),
+            (9, 9),
+        ],
+    ),
+];
+
+impl Layout {
+    /// The standard layout for RockSample(n, k), if there is one.
+    pub fn standard(n: usize, k: usize) -> Option<Self> {
+        LAYOUTS
+            .iter()
+            .find(|(ln, lk, _, _)| (*ln, *lk) == (n, k))
+            .map(|&(n, _, start, rocks)| Self {
+                n,
+                start,
+                rocks: rocks.to_vec(),
+            })
+    }
+
+    pub fn k(&self) -> usize {
+        self.rocks.len()
+    }
+}
+
+/// Sensor accuracy `P(reading = true type) = (1 + 2^(-d / d0)) / 2` at Euclidean distance `d`
+/// (environments.md Section 1.3), with `d0` the half-efficiency distance.
+pub fn sensor_accuracy(distance: f64, half_efficiency_distance: f64) -> f64 {
+    (1.0 + (-distance / half_efficiency_distance).exp2()) / 2.0
+}
+
+/// The robot and the rocks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RockState {
+    pub x: usize,
+    pub y: usize,
+    /// Bit i: rock i is good (its type drawn at reset).
+    pub good: u32,
+    /// Bit i: rock i has been sampled.
+    pub collected: u32,
+}
+
+impl RockState {
+    /// Bit i set when rock i would read good to a perfect sensor: good and not collected.
+    #[inline]
+    pub fn readable_good(&self) -> u32 {
+        self.good & !self.collected
+    }
+}
+
+/// The fixed part of a rock grid: layout, lookup tables, rule options.
+#[derive(Clone, Debug)]
+pub struct RockGrid {
+    pub layout: Layout,
+    pub edge: EdgeRule,
+    /// `rock_at[y * n + x]`: the rock on that cell, if any.
+    rock_at: Vec<Option<u8>>,
+    /// `accuracy[(y * n + x) * k + i]`: the chance a reading of rock i from (x, y) is right.
+    accuracy: Vec<Chance>,
+}
+
+/// The outcome of a move or Sample, in standard units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Outcome {
+    pub reward: f64,
+    pub terminated: bool,
+}
+
+impl RockGrid {
+    pub fn new(layout: Layout, edge: EdgeRule, half_efficiency_distance: f64) -> Self {
+        let (n, k) = (layout.n, layout.k());
+        let mut rock_at = vec![None; n * n];
+        for (i, &(x, y)) in layout.rocks.iter().enumerate() {
+            rock_at[y * n + x] = Some(i as u8);
+        }
+        let mut accuracy = Vec::with_capacity(n * n * k);
+        for y in 0..n {
+            for x in 0..n {
+                for &(rx, ry) in &layout.rocks {
+                    let d = (x as f64 - rx as f64).hypot(y as f64 - ry as f64);
+                    accuracy.push(Chance::new(sensor_accuracy(d, half_efficiency_distance)));
+                }
+            }
+        }
+        Self {
+            layout,
+            edge,
+            rock_at,
+            accuracy,
+        }
+    }
+
+    pub fn n(&self) -> usize {
+        self.layout.n
+    }
+
+    pub fn k(&self) -> usize {
+        self.layout.k()
+    }
+
+    /// The start state with rock types `good` (bits above k ignored).
+    pub fn start_state(&self, good: u32) -> RockState {
+        let (x, y) = self.layout.start;
+        RockState {
+            x,
+            y,
+            good: good & self.all_rocks(),
+            collected: 0,
+        }
+    }
+
+    /// A bit for every rock.
+    pub fn all_rocks(&self) -> u32 {
+        (1u32 << self.k()) - 1
+    }
+
+    pub fn rock_at(&self, x: usize, y: usize) -> Option<usize> {
+        self.rock_at[y * self.n() + x].map(usize::from)
+    }
+
+    /// The chance a reading of `rock` from (x, y) is right.
+    #[inline]
+    pub fn accuracy(&self, x: usize, y: usize, rock: usize) -> Chance {
+        self.accuracy[(y * self.n() + x) * self.k() + rock]
+    }
+
+    /// Applies a move (0..=3) or Sample (4).
+    pub fn act(&self, s: &mut RockState, action: usize) -> Outcome {
+        let n = self.n();
+        // Across the N, S or W edge the robot stays put either way; only the episode's fate
+        // depends on the rule.
+        let edge = Outcome {
+            reward: reward::EDGE,
+            terminated: self.edge == EdgeRule::Terminate,
+        };
+        let moved = Outcome {
+            reward: 0.0,
+            terminated: false,
+        };
+        match action {
+            action::NORTH if s.y + 1 < n => {
+                s.y += 1;
+                moved
+            }
+            action::SOUTH if s.y > 0 => {
+                s.y -= 1;
+                moved
+            }
+            action::WEST if s.x > 0 => {
+                s.x -= 1;
+                moved
+            }
+            action::NORTH | action::SOUTH | action::WEST => edge,
+            action::EAST if s.x + 1 < n => {
+                s.x += 1;
+                moved
+            }
+            // East from the last column leaves the grid; the robot's cell is kept so the
+            // state stays inside the tables.
+            action::EAST => Outcome {
+                reward: reward::EXIT,
+                terminated: true,
+            },
+            action::SAMPLE => {
+                let reward = match self.rock_at(s.x, s.y) {
+                    Some(i) if s.collected & (1 << i) == 0 => {
+                        s.collected |= 1 << i;
+                        if s.good & (1 << i) != 0 {
+                            reward::GOOD_SAMPLE
+                        } else {
+                            reward::BAD_SAMPLE
+                        }
+                    }
+                    _ => reward::EMPTY_SAMPLE,
+                };
+                Outcome {
+                    reward,
+                    terminated: false,
+                }
+            }
+            _ => unreachable!("RockGrid::act takes moves and Sample only"),
+        }
+    }
+
+    /// POMCP's legal moves and Sample (environments.md Section 3.10): N, S, W only inside the
+    /// grid, E always, Sample only on an uncollected rock. Writes `legal[0..5]`.
+    pub fn legal_moves(&self, s: &RockState, legal: &mut [bool]) {
+        let n = self.n();
+        legal[action::NORTH] = s.y + 1 < n;
+        legal[action::EAST] = true;
+        legal[action::SOUTH] = s.y > 0;
+        legal[action::WEST] = s.x > 0;
+        legal[action::SAMPLE] = self
+            .rock_at(s.x, s.y)
+            .is_some_and(|i| s.collected & (1 << i) == 0);
+    }
+
+    /// Writes the one-hot x (n values) then one-hot y (n values) into `out[0..2n]`.
+    #[inline]
+    pub fn write_position(&self, s: &RockState, out: &mut [f32]) {
+        let n = self.n();
+        out[..2 * n].fill(0.0);
+        out[s.x] = 1.0;
+        out[n + s.y] = 1.0;
+    }
+}

@@ -1,0 +1,152 @@
+//! RockSample(n, k) (Smith & Simmons 2004; environments.md Sections 1 and 4.1).
+//!
+//! Actions N, E, S, W, Sample and Check(i) for each rock. Only Check returns an informative
+//! observation: a noisy reading of one rock whose accuracy decays with distance. The policy
+//! input is the robot's position (it always knows it) and the last `history_length`
+//! (observation, action) rows, newest first.
+
+use std::sync::Arc;
+
+use protocol::{Draw, EnvSpec};
+
+use crate::env::{Env, EnvRng, EpisodeClock, Step};
+use crate::history::History;
+use crate::rocks::{RockGrid, RockState, action};
+
+/// One history row: what Check returned (+1 good, -1 bad, 0 none) and the action that led
+/// to it (`None` for the reset row).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Row {
+    pub observation: i8,
+    pub action: Option<u8>,
+}
+
+/// RockSample(n, k) with its history encoder.
+#[derive(Clone, Debug)]
+pub struct RockSample {
+    grid: Arc<RockGrid>,
+    spec: EnvSpec,
+    reward_scale: f64,
+    state: RockState,
+    history: History<Row>,
+    clock: EpisodeClock,
+}
+
+impl RockSample {
+    /// `spec` must have been made by [`RockSample::spec_for`] for this grid.
+    pub fn new(grid: Arc<RockGrid>, spec: EnvSpec, history_length: usize) -> Self {
+        let reward_scale = spec.reward_scale;
+        let clock = EpisodeClock::new(spec.horizon);
+        let state = grid.start_state(0);
+        Self {
+            grid,
+            spec,
+            reward_scale,
+            state,
+            history: History::new(history_length),
+            clock,
+        }
+    }
+
+    /// The spec of RockSample on `grid`: input one-hot x + one-hot y + `history_length` rows
+    /// of (1 + 5 + k) values; 5 + k actions.
+    pub fn spec_for(
+        id: &str,
+        grid: &RockGrid,
+        history_length: usize,
+        discount: f64,
+        horizon: Option<u32>,
+        reward_scale: f64,
+    ) -> EnvSpec {
+        let n_actions = action::CHECK_BASE + grid.k();
+        EnvSpec {
+            id: id.to_string(),
+            input_dim: 2 * grid.n() + history_length * (1 + n_actions),
+            n_actions,
+            discount,
+            horizon,
+            reward_scale,
+        }
+    }
+
+    pub fn state(&self) -> &RockState {
+        &self.state
+    }
+
+    /// Puts the env in `state` with an empty history, for tests and analyses.
+    pub fn set_state(&mut self, state: RockState) {
+        self.state = state;
+        self.history.clear();
+        self.history.push(Row::default());
+        self.clock.restart();
+    }
+
+    pub fn grid(&self) -> &RockGrid {
+        &self.grid
+    }
+
+    /// A reading of `rock` from the robot's cell: +1 good, -1 bad. A collected rock is bad.
+    fn check(&self, rock: usize, rng: &mut EnvRng) -> i8 {
+        let s = &self.state;
+        let good = s.readable_good() & (1 << rock) != 0;
+        let correct = rng.chance(self.grid.accuracy(s.x, s.y, rock));
+        if good == correct { 1 } else { -1 }
+    }
+}
+
+impl Env for RockSample {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, rng: &mut EnvRng) {
+        // Each rock is good with probability 1/2: one fair coin per bit.
+        self.state = self.grid.start_state(rng.coins() as u32);
+        self.history.clear();
+        self.history.push(Row::default());
+        self.clock.restart();
+    }
+
+    fn step(&mut self, action: usize, rng: &mut EnvRng) -> Step {
+        let (reward, terminated, observation) = if action >= action::CHECK_BASE {
+            (0.0, false, self.check(action - action::CHECK_BASE, rng))
+        } else {
+            let outcome = self.grid.act(&mut self.state, action);
+            (outcome.reward, outcome.terminated, 0)
+        };
+        self.history.push(Row {
+            observation,
+            action: Some(action as u8),
+        });
+        Step {
+            reward: (reward * self.reward_scale) as f32,
+            terminated,
+            truncated: self.clock.tick(terminated),
+        }
+    }
+
+    fn legal_actions(&self, legal: &mut [bool]) {
+        let s = &self.state;
+        self.grid.legal_moves(s, legal);
+        for rock in 0..self.grid.k() {
+            legal[action::CHECK_BASE + rock] = s.collected & (1 << rock) == 0;
+        }
+    }
+
+    fn write_input(&self, input: &mut [f32]) {
+        let n = self.grid.n();
+        let row_len = 1 + self.spec.n_actions;
+        self.grid.write_position(&self.state, input);
+        let rows = &mut input[2 * n..];
+        rows.fill(0.0);
+        for (row, item) in rows
+            .chunks_exact_mut(row_len)
+            .zip(self.history.newest_first())
+        {
+            row[0] = f32::from(item.observation);
+            if let Some(a) = item.action {
+                row[1 + usize::from(a)] = 1.0;
+            }
+        }
+    }
+}

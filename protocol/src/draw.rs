@@ -1,0 +1,137 @@
+//! The random draws the simulators make, defined on raw generator output.
+//!
+//! `rand`'s distributions are free to change their values between releases; a recorded run
+//! must not. These few draws are simple enough to own: an unbiased integer below `n`
+//! (Lemire's multiply-and-reject), a Bernoulli trial against a precomputed 64-bit threshold,
+//! a uniform `f64` in [0, 1) with 53 random bits, and fair coin flips taken bit by bit.
+
+use rand_core::Rng;
+
+/// A probability stored as a 64-bit threshold, so that a trial is one compare.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Chance {
+    // `None` means certain (p = 1), which no u64 threshold can express.
+    threshold: Option<u64>,
+}
+
+impl Chance {
+    /// The chance `p`, clamped to [0, 1]. Exact for dyadic p such as 0.5, 0.75 and 0.25.
+    pub fn new(p: f64) -> Self {
+        if p >= 1.0 {
+            return Self { threshold: None };
+        }
+        if p.is_nan() || p <= 0.0 {
+            return Self { threshold: Some(0) };
+        }
+        // p < 1, so p * 2^64 < 2^64 and the cast cannot saturate.
+        Self {
+            threshold: Some((p * 18_446_744_073_709_551_616.0) as u64),
+        }
+    }
+
+    /// The probability this chance stands for.
+    pub fn probability(self) -> f64 {
+        match self.threshold {
+            None => 1.0,
+            Some(t) => t as f64 / 18_446_744_073_709_551_616.0,
+        }
+    }
+}
+
+/// Draws on any generator.
+pub trait Draw: Rng {
+    /// Uniform integer in `0..n`, unbiased. `n` must be at least 1.
+    #[inline]
+    fn below(&mut self, n: u32) -> u32 {
+        debug_assert!(n > 0, "below(0) has no values");
+        let mut m = u64::from(self.next_u32()) * u64::from(n);
+        let mut low = m as u32;
+        if low < n {
+            let reject_under = n.wrapping_neg() % n;
+            while low < reject_under {
+                m = u64::from(self.next_u32()) * u64::from(n);
+                low = m as u32;
+            }
+        }
+        (m >> 32) as u32
+    }
+
+    /// One Bernoulli trial.
+    #[inline]
+    fn chance(&mut self, chance: Chance) -> bool {
+        match chance.threshold {
+            None => {
+                // Still consume a word, so that a stream's position never depends on p.
+                self.next_u64();
+                true
+            }
+            Some(t) => self.next_u64() < t,
+        }
+    }
+
+    /// Uniform in [0, 1) on the 2^-53 grid.
+    #[inline]
+    fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / 9_007_199_254_740_992.0)
+    }
+
+    /// 64 independent fair coin flips, one per bit.
+    #[inline]
+    fn coins(&mut self) -> u64 {
+        self.next_u64()
+    }
+}
+
+impl<R: Rng + ?Sized> Draw for R {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stream_rng;
+
+    #[test]
+    fn below_covers_its_range_uniformly() {
+        let mut rng = stream_rng(1, &[]);
+        for n in [1u32, 2, 3, 4, 7] {
+            let mut counts = vec![0u32; n as usize];
+            let draws = 70_000;
+            for _ in 0..draws {
+                counts[rng.below(n) as usize] += 1;
+            }
+            let expected = f64::from(draws) / f64::from(n);
+            for &c in &counts {
+                // 5 standard deviations of a binomial count.
+                let sd = (expected * (1.0 - 1.0 / f64::from(n))).sqrt();
+                assert!(
+                    (f64::from(c) - expected).abs() < 5.0 * sd + 1e-9,
+                    "{n}: {counts:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn chance_hits_its_probability() {
+        let mut rng = stream_rng(2, &[]);
+        for p in [0.0, 0.25, 0.5, 0.75, 0.982968, 1.0] {
+            let chance = Chance::new(p);
+            let n = 100_000;
+            let hits = (0..n).filter(|_| rng.chance(chance)).count() as f64;
+            let sd = (p * (1.0 - p) / n as f64).sqrt();
+            assert!((hits / n as f64 - p).abs() <= 5.0 * sd + 1e-12, "p={p}");
+        }
+        assert_eq!(Chance::new(0.75).probability(), 0.75);
+    }
+
+    #[test]
+    fn unit_stays_in_the_half_open_interval() {
+        let mut rng = stream_rng(3, &[]);
+        let mut sum = 0.0;
+        for _ in 0..100_000 {
+            let u = rng.unit();
+            assert!((0.0..1.0).contains(&u));
+            sum += u;
+        }
+        assert!((sum / 100_000.0 - 0.5).abs() < 0.005);
+    }
+}

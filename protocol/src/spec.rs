@@ -1,0 +1,101 @@
+//! The environment spec: everything the learner needs to know about an environment.
+
+use serde::{Deserialize, Serialize};
+
+/// What an environment looks like from the outside.
+///
+/// The actor announces it; the learner sizes its network from `input_dim` and `n_actions`,
+/// discounts with `discount`, and reports returns in the units the actor emits (rewards have
+/// already been multiplied by `reward_scale` when they leave the actor).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvSpec {
+    /// The environment id, e.g. `pocman`, `fvrs-5-5-noise`, or `custom:NAME`.
+    pub id: String,
+    /// Length of the flat `f32` policy input.
+    pub input_dim: usize,
+    /// Number of discrete actions, indexed `0..n_actions`.
+    pub n_actions: usize,
+    /// Discount factor gamma in (0, 1].
+    pub discount: f64,
+    /// Steps after which an episode is truncated; `None` means no cap.
+    pub horizon: Option<u32>,
+    /// Factor applied to every reward before it leaves the actor.
+    pub reward_scale: f64,
+}
+
+/// Why a spec is not usable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SpecError {
+    #[error("env spec `{id}`: {what}")]
+    Invalid { id: String, what: String },
+}
+
+impl EnvSpec {
+    /// Checks the invariants every consumer relies on.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let fail = |what: &str| {
+            Err(SpecError::Invalid {
+                id: self.id.clone(),
+                what: what.to_string(),
+            })
+        };
+        if self.id.is_empty() {
+            return fail("id is empty");
+        }
+        if self.input_dim == 0 {
+            return fail("input_dim must be at least 1");
+        }
+        if self.n_actions < 2 {
+            return fail("n_actions must be at least 2");
+        }
+        if !(self.discount > 0.0 && self.discount <= 1.0) {
+            return fail("discount must be in (0, 1]");
+        }
+        if self.horizon == Some(0) {
+            return fail("horizon must be at least 1 (use no horizon for no cap)");
+        }
+        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
+            return fail("reward_scale must be finite and positive");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pocman_like() -> EnvSpec {
+        EnvSpec {
+            id: "pocman".into(),
+            input_dim: 210,
+            n_actions: 4,
+            discount: 0.99,
+            horizon: Some(400),
+            reward_scale: 1.0,
+        }
+    }
+
+    #[test]
+    fn a_sensible_spec_validates() {
+        assert_eq!(pocman_like().validate(), Ok(()));
+    }
+
+    #[test]
+    fn each_broken_field_is_named_in_the_error() {
+        let cases: [(fn(&mut EnvSpec), &str); 5] = [
+            (|s| s.input_dim = 0, "input_dim"),
+            (|s| s.n_actions = 1, "n_actions"),
+            (|s| s.discount = 1.5, "discount"),
+            (|s| s.horizon = Some(0), "horizon"),
+            (|s| s.reward_scale = f64::NAN, "reward_scale"),
+        ];
+        for (break_it, field) in cases {
+            let mut spec = pocman_like();
+            break_it(&mut spec);
+            let err = spec.validate().unwrap_err().to_string();
+            assert!(err.contains(field), "{err} should name {field}");
+        }
+    }
+}

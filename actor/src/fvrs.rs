@@ -193,3 +193,125 @@ impl Env for Fvrs {
 
 // The action indices FVRS shares with RockSample.
 const _: () = assert!(action::SAMPLE + 1 == N_ACTIONS);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::registry::{AnyEnv, EnvConfig, make_env};
+    use crate::rocks::sensor_accuracy;
+    use protocol::stream_rng;
+
+    fn fvrs(id: &str) -> Fvrs {
+        match make_env(&EnvConfig::new(id)).unwrap() {
+            AnyEnv::Fvrs(env) => env,
+            _ => unreachable!(),
+        }
+    }
+
+    #[test]
+    fn the_default_half_efficiency_distance_is_a_quarter_diagonal() {
+        let env = fvrs("fvrs-5-5-noise");
+        // Rock 1 at (0, 4) is 2 from the start (0, 2); d0 = 4 sqrt(2) / 4.
+        let p = sensor_accuracy(2.0, 2f64.sqrt());
+        assert!((env.grid().accuracy(0, 2, 1).probability() - p).abs() < 1e-12);
+        assert!((p - 0.687_607).abs() < 1e-6);
+    }
+
+    #[test]
+    fn every_bit_is_drawn_independently_with_its_own_accuracy() {
+        let mut env = fvrs("fvrs-5-5-noise");
+        // All rocks good but rock 2 collected: bit 2 reads bad but for sensor mistakes.
+        let mut s = env.grid().start_state(0b11111);
+        s.collected = 0b00100;
+        env.set_state(s);
+        let mut rng = stream_rng(8, &[]);
+        let trials = 60_000u32;
+        let mut right = [0u32; 5];
+        let mut both_01 = 0u32;
+        for _ in 0..trials {
+            let reading = env.read_rocks(&mut rng);
+            let truth = s.readable_good();
+            let correct = !(reading ^ truth);
+            for (rock, r) in right.iter_mut().enumerate() {
+                *r += correct >> rock & 1;
+            }
+            both_01 += u32::from(correct & 0b11 == 0b11);
+        }
+        let freq = |c: u32| f64::from(c) / f64::from(trials);
+        let tol = |p: f64| 5.0 * (p * (1.0 - p) / f64::from(trials)).sqrt();
+        for rock in 0..5 {
+            let p = env.grid().accuracy(0, 2, rock).probability();
+            assert!((freq(right[rock]) - p).abs() < tol(p), "rock {rock}");
+        }
+        let joint = env.grid().accuracy(0, 2, 0).probability()
+            * env.grid().accuracy(0, 2, 1).probability();
+        assert!((freq(both_01) - joint).abs() < tol(joint), "bits 0 and 1 are independent");
+    }
+
+    #[test]
+    fn rewards_leave_scaled_and_the_last_step_observes_nothing() {
+        let mut env = fvrs("fvrs-5-5-noise");
+        let mut rng = stream_rng(4, &[]);
+        env.reset(&mut rng);
+        assert_eq!(env.readings.len(), 1, "reset reads the rocks from the start cell");
+        let mut total = 0.0;
+        for t in 0..5 {
+            let step = env.step(action::EAST, &mut rng);
+            total += step.reward;
+            assert_eq!(step.terminated, t == 4);
+            assert_eq!(env.readings.len(), (t + 2).min(5));
+        }
+        assert_eq!(total, 1.0, "+10 in standard units, 0.1 scale");
+        assert_eq!(env.readings.len(), 5, "no reading after the exit");
+    }
+
+    #[test]
+    fn the_horizon_truncates() {
+        let mut env = fvrs("fvrs-5-5-full");
+        let mut rng = stream_rng(4, &[]);
+        env.reset(&mut rng);
+        for t in 1..=25 {
+            // North then South, never leaving the grid.
+            let step = env.step(if t % 2 == 1 { action::NORTH } else { action::SOUTH }, &mut rng);
+            assert!(!step.terminated);
+            assert_eq!(step.truncated, t == 25);
+        }
+    }
+
+    #[test]
+    fn the_full_input_is_position_and_true_rock_states() {
+        let mut env = fvrs("fvrs-5-5-full");
+        let mut s = env.grid().start_state(0b10110);
+        s.collected = 0b00100;
+        s.x = 3;
+        env.set_state(s);
+        let mut input = vec![9.0; 15];
+        env.write_input(&mut input);
+        let want = [
+            0., 0., 0., 1., 0., // x = 3
+            0., 0., 1., 0., 0., // y = 2
+            -1., 1., -1., -1., 1., // rock 2 collected reads bad
+        ];
+        assert_eq!(input, want);
+    }
+
+    #[test]
+    fn the_noise_input_is_position_and_readings_newest_first() {
+        let mut env = fvrs("fvrs-5-7-noise");
+        let mut rng = stream_rng(5, &[]);
+        env.reset(&mut rng);
+        env.step(action::NORTH, &mut rng);
+        let readings: Vec<u32> = env.readings.newest_first().collect();
+        let mut input = vec![9.0; env.spec().input_dim];
+        env.write_input(&mut input);
+        assert_eq!(input.len(), 115);
+        assert_eq!(&input[..10], &[1., 0., 0., 0., 0., 0., 0., 0., 1., 0.]);
+        for (row, reading) in readings.iter().enumerate() {
+            for rock in 0..7 {
+                let v = input[10 + row * 7 + rock];
+                assert_eq!(v, if reading >> rock & 1 == 1 { 1.0 } else { -1.0 });
+            }
+        }
+        assert!(input[10 + 14..].iter().all(|&v| v == 0.0));
+    }
+}

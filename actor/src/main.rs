@@ -65,25 +65,31 @@ struct UsageError(String);
 
 /// Builds the env from `--env`, `--set` and an optional horizon override.
 fn build_env(args: &EnvArgs, horizon: Option<u32>) -> Result<AnyEnv, UsageError> {
+    let as_config = |table: &toml::Table| -> Result<EnvConfig, toml::de::Error> {
+        table.clone().try_into()
+    };
     let mut table = toml::Table::new();
     table.insert("id".into(), toml::Value::String(args.env.clone()));
     for option in &args.options {
         let (key, value) = option
             .split_once('=')
             .ok_or_else(|| UsageError(format!("--set `{option}`: expected KEY=VALUE")))?;
+        let key = key.trim();
         // A value is read as TOML (numbers, booleans), or else taken as a string.
         let value = toml::from_str::<toml::Table>(&format!("v = {value}"))
             .ok()
             .and_then(|mut t| t.remove("v"))
             .unwrap_or_else(|| toml::Value::String(value.to_string()));
-        table.insert(key.trim().to_string(), value);
+        table.insert(key.to_string(), value);
+        // Checked one at a time, so that the error names the option at fault.
+        as_config(&table).map_err(|e| {
+            UsageError(format!("--set `{option}`: env option `{key}`: {}", e.message().trim()))
+        })?;
     }
     if let Some(h) = horizon {
         table.insert("horizon".into(), toml::Value::Integer(i64::from(h)));
     }
-    let config: EnvConfig = table
-        .try_into()
-        .map_err(|e: toml::de::Error| UsageError(format!("--set: {}", e.message().trim())))?;
+    let config = as_config(&table).map_err(|e| UsageError(e.message().trim().to_string()))?;
     make_env(&config).map_err(|e| UsageError(e.to_string()))
 }
 

@@ -297,3 +297,113 @@ impl RockGrid {
         out[n + s.y] = 1.0;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(n: usize, k: usize, edge: EdgeRule) -> RockGrid {
+        RockGrid::new(Layout::standard(n, k).unwrap(), edge, 20.0)
+    }
+
+    #[test]
+    fn sensor_accuracy_matches_the_spec_table() {
+        let table = [
+            (0.0, 1.0),
+            (1.0, 0.982968),
+            (2f64.sqrt(), 0.976084),
+            (2.0, 0.966516),
+            (3.0, 0.950625),
+            (5.0, 0.920448),
+            (10.0, 0.853553),
+        ];
+        for (d, p) in table {
+            assert!((sensor_accuracy(d, 20.0) - p).abs() < 1e-6, "d = {d}");
+        }
+    }
+
+    #[test]
+    fn the_7_8_layout_is_the_spec_picture() {
+        let picture = [
+            ".7.....", ".....6.", "..45...", "S.....3", ".......", "1..2...", "..0....",
+        ];
+        let layout = Layout::standard(7, 8).unwrap();
+        for (row, line) in picture.iter().enumerate() {
+            let y = 6 - row;
+            for (x, ch) in line.chars().enumerate() {
+                let rock = layout.rocks.iter().position(|&r| r == (x, y));
+                match ch {
+                    'S' => assert_eq!(layout.start, (x, y)),
+                    '.' => assert_eq!(rock, None, "({x}, {y})"),
+                    digit => assert_eq!(rock, digit.to_digit(10).map(|d| d as usize)),
+                }
+            }
+        }
+        for (n, k) in [(4, 4), (5, 5), (5, 7), (7, 8), (11, 11)] {
+            let l = Layout::standard(n, k).unwrap();
+            assert_eq!(l.k(), k);
+            assert!(l.rocks.iter().all(|&(x, y)| x < n && y < n));
+        }
+    }
+
+    #[test]
+    fn moves_and_samples_pay_the_spec_rewards() {
+        let g = grid(5, 5, EdgeRule::Terminate);
+        let outcome = |reward, terminated| Outcome { reward, terminated };
+        // Rock 3 at (2, 2) is good, rock 4 at (4, 1) bad.
+        let mut s = RockState {
+            x: 2,
+            y: 2,
+            good: 0b01000,
+            collected: 0,
+        };
+        assert_eq!(g.act(&mut s, action::SAMPLE), outcome(10.0, false));
+        assert_eq!(s.collected, 0b01000);
+        assert_eq!(s.readable_good(), 0, "a collected rock reads bad");
+        assert_eq!(g.act(&mut s, action::SAMPLE), outcome(-100.0, false), "collected");
+        s.x = 4;
+        s.y = 1;
+        assert_eq!(g.act(&mut s, action::SAMPLE), outcome(-10.0, false), "bad rock");
+        s.y = 0;
+        assert_eq!(g.act(&mut s, action::SAMPLE), outcome(-100.0, false), "no rock");
+        assert_eq!(g.act(&mut s, action::SOUTH), outcome(-100.0, true), "S edge");
+        assert_eq!(g.act(&mut s, action::EAST), outcome(10.0, true), "exit");
+        assert_eq!((s.x, s.y), (4, 0));
+        let mut s = g.start_state(0);
+        assert_eq!(g.act(&mut s, action::WEST), outcome(-100.0, true), "W edge");
+        s.y = 4;
+        assert_eq!(g.act(&mut s, action::NORTH), outcome(-100.0, true), "N edge");
+        assert_eq!(g.act(&mut s, action::EAST), outcome(0.0, false));
+        assert_eq!((s.x, s.y), (1, 4));
+    }
+
+    #[test]
+    fn the_stay_edge_rule_keeps_the_robot_in_place_without_ending() {
+        let g = grid(4, 4, EdgeRule::Stay);
+        let mut s = g.start_state(0);
+        let before = s;
+        let o = g.act(&mut s, action::WEST);
+        assert_eq!((o.reward, o.terminated), (-100.0, false));
+        assert_eq!(s, before);
+    }
+
+    #[test]
+    fn legal_moves_follow_pomcps_rule() {
+        let g = grid(5, 5, EdgeRule::Terminate);
+        let mut legal = [false; 5];
+        let mut s = g.start_state(0b11111);
+        g.legal_moves(&s, &mut legal);
+        assert_eq!(legal, [true, true, true, false, false], "(0,2): no W, no rock");
+        s.x = 2;
+        s.y = 4;
+        g.legal_moves(&s, &mut legal);
+        assert_eq!(legal, [false, true, true, true, true], "(2,4): rock 0, no N");
+        s.collected = 1;
+        g.legal_moves(&s, &mut legal);
+        assert!(!legal[action::SAMPLE], "rock 0 collected");
+        s.x = 4;
+        s.y = 0;
+        g.legal_moves(&s, &mut legal);
+        assert_eq!(legal, [true, true, false, true, false], "E is legal at the exit");
+    }
+}

@@ -150,3 +150,97 @@ impl Env for RockSample {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::registry::{AnyEnv, EnvConfig, make_env};
+    use crate::rocks::sensor_accuracy;
+    use protocol::stream_rng;
+
+    fn rocksample(id: &str) -> RockSample {
+        match make_env(&EnvConfig::new(id)).unwrap() {
+            AnyEnv::RockSample(env) => env,
+            _ => unreachable!(),
+        }
+    }
+
+    /// The fraction of `trials` Checks of `rock` from the robot's cell that read good.
+    fn good_readings(env: &RockSample, rock: usize, trials: u32) -> f64 {
+        let mut rng = stream_rng(77, &[rock as u64]);
+        let mut good = 0;
+        for _ in 0..trials {
+            let mut e = env.clone();
+            e.step(action::CHECK_BASE + rock, &mut rng);
+            good += u32::from(e.history.newest_first().next().unwrap().observation == 1);
+        }
+        f64::from(good) / f64::from(trials)
+    }
+
+    #[test]
+    fn check_is_right_with_the_distance_accuracy_and_a_collected_rock_reads_bad() {
+        let mut env = rocksample("rocksample-7-8");
+        let trials = 40_000;
+        // Robot at (0, 3); rock 3 at (6, 3) is 6 away, rock 7 at (1, 6) is sqrt(10) away.
+        let mut s = env.grid().start_state(0b1000_1000);
+        env.set_state(s);
+        for (rock, d) in [(3, 6.0), (7, 10f64.sqrt())] {
+            let p = sensor_accuracy(d, 20.0);
+            let f = good_readings(&env, rock, trials);
+            let sd = (p * (1.0 - p) / f64::from(trials)).sqrt();
+            assert!((f - p).abs() < 5.0 * sd, "rock {rock}: {f} vs {p}");
+        }
+        // A bad rock reads good with 1 - p.
+        let p = sensor_accuracy(2.0, 20.0);
+        let f = good_readings(&env, 1, trials);
+        assert!((f - (1.0 - p)).abs() < 5.0 * (p * (1.0 - p) / f64::from(trials)).sqrt());
+        // Rock 3, good but collected, now reads good only by mistake.
+        s.collected = 0b1000;
+        env.set_state(s);
+        let p = sensor_accuracy(6.0, 20.0);
+        let f = good_readings(&env, 3, trials);
+        assert!((f - (1.0 - p)).abs() < 5.0 * (p * (1.0 - p) / f64::from(trials)).sqrt());
+        // On its own cell the sensor is exact.
+        s.x = 6;
+        env.set_state(s);
+        assert_eq!(good_readings(&env, 3, 1000), 0.0);
+    }
+
+    #[test]
+    fn check_actions_are_free_and_legal_only_for_uncollected_rocks() {
+        let mut env = rocksample("rocksample-4-4");
+        let mut rng = stream_rng(1, &[]);
+        env.reset(&mut rng);
+        let step = env.step(action::CHECK_BASE + 2, &mut rng);
+        assert_eq!((step.reward, step.terminated), (0.0, false));
+        let mut s = *env.state();
+        s.collected = 0b0101;
+        env.set_state(s);
+        let mut legal = [false; 9];
+        env.legal_actions(&mut legal);
+        assert_eq!(&legal[5..], &[false, true, false, true]);
+    }
+
+    #[test]
+    fn the_input_is_position_then_observation_and_action_rows_newest_first() {
+        let mut env = rocksample("rocksample-4-4");
+        let mut rng = stream_rng(3, &[]);
+        env.reset(&mut rng);
+        env.step(action::EAST, &mut rng);
+        env.step(action::CHECK_BASE + 3, &mut rng);
+        let reading = env.history.newest_first().next().unwrap().observation;
+        let mut input = vec![9.0; env.spec().input_dim];
+        env.write_input(&mut input);
+        assert_eq!(input.len(), 158);
+        // Robot at (1, 2) on a 4 x 4 grid.
+        assert_eq!(&input[..8], &[0., 1., 0., 0., 0., 0., 1., 0.]);
+        let row = |obs: f32, action: Option<usize>| {
+            let mut r = vec![obs];
+            r.extend((0..9).map(|a| if Some(a) == action { 1.0 } else { 0.0 }));
+            r
+        };
+        assert_eq!(input[8..18], row(f32::from(reading), Some(8))[..]);
+        assert_eq!(input[18..28], row(0.0, Some(action::EAST))[..]);
+        assert!(input[28..].iter().all(|&v| v == 0.0), "reset row and unfilled rows");
+    }
+}

@@ -243,9 +243,12 @@ mod tests {
             let p = env.grid().accuracy(0, 2, rock).probability();
             assert!((freq(right[rock]) - p).abs() < tol(p), "rock {rock}");
         }
-        let joint = env.grid().accuracy(0, 2, 0).probability()
-            * env.grid().accuracy(0, 2, 1).probability();
-        assert!((freq(both_01) - joint).abs() < tol(joint), "bits 0 and 1 are independent");
+        let joint =
+            env.grid().accuracy(0, 2, 0).probability() * env.grid().accuracy(0, 2, 1).probability();
+        assert!(
+            (freq(both_01) - joint).abs() < tol(joint),
+            "bits 0 and 1 are independent"
+        );
     }
 
     #[test]
@@ -253,7 +256,11 @@ mod tests {
         let mut env = fvrs("fvrs-5-5-noise");
         let mut rng = stream_rng(4, &[]);
         env.reset(&mut rng);
-        assert_eq!(env.readings.len(), 1, "reset reads the rocks from the start cell");
+        assert_eq!(
+            env.readings.len(),
+            1,
+            "reset reads the rocks from the start cell"
+        );
         let mut total = 0.0;
         for t in 0..5 {
             let step = env.step(action::EAST, &mut rng);
@@ -272,7 +279,14 @@ mod tests {
         env.reset(&mut rng);
         for t in 1..=25 {
             // North then South, never leaving the grid.
-            let step = env.step(if t % 2 == 1 { action::NORTH } else { action::SOUTH }, &mut rng);
+            let step = env.step(
+                if t % 2 == 1 {
+                    action::NORTH
+                } else {
+                    action::SOUTH
+                },
+                &mut rng,
+            );
             assert!(!step.terminated);
             assert_eq!(step.truncated, t == 25);
         }

@@ -65,9 +65,8 @@ struct UsageError(String);
 
 /// Builds the env from `--env`, `--set` and an optional horizon override.
 fn build_env(args: &EnvArgs, horizon: Option<u32>) -> Result<AnyEnv, UsageError> {
-    let as_config = |table: &toml::Table| -> Result<EnvConfig, toml::de::Error> {
-        table.clone().try_into()
-    };
+    let as_config =
+        |table: &toml::Table| -> Result<EnvConfig, toml::de::Error> { table.clone().try_into() };
     let mut table = toml::Table::new();
     table.insert("id".into(), toml::Value::String(args.env.clone()));
     for option in &args.options {
@@ -83,7 +82,10 @@ fn build_env(args: &EnvArgs, horizon: Option<u32>) -> Result<AnyEnv, UsageError>
         table.insert(key.to_string(), value);
         // Checked one at a time, so that the error names the option at fault.
         as_config(&table).map_err(|e| {
-            UsageError(format!("--set `{option}`: env option `{key}`: {}", e.message().trim()))
+            UsageError(format!(
+                "--set `{option}`: env option `{key}`: {}",
+                e.message().trim()
+            ))
         })?;
     }
     if let Some(h) = horizon {

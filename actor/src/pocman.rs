@@ -984,11 +984,11 @@ mod tests {
         assert_eq!(stuck.best_move(0, true), cell(0, 5));
     }
 
+    /// Where a ghost ends up: its cell and its recorded direction.
+    type Landing = ((usize, usize), i8);
+
     /// How often ghost 0 ends on each cell (and with which direction) over many moves.
-    fn move_frequencies(
-        env: &Pocman,
-        trials: u32,
-    ) -> std::collections::BTreeMap<((usize, usize), i8), f64> {
+    fn move_frequencies(env: &Pocman, trials: u32) -> std::collections::BTreeMap<Landing, f64> {
         let mut rng = rng();
         let mut counts = std::collections::BTreeMap::new();
         for _ in 0..trials {
@@ -1004,8 +1004,8 @@ mod tests {
     }
 
     fn assert_frequencies(
-        got: &std::collections::BTreeMap<((usize, usize), i8), f64>,
-        want: &[(((usize, usize), i8), f64)],
+        got: &std::collections::BTreeMap<Landing, f64>,
+        want: &[(Landing, f64)],
         trials: u32,
     ) {
         assert_eq!(got.len(), want.len(), "{got:?}");

@@ -53,8 +53,11 @@ pub struct Layout {
     pub rocks: Vec<(usize, usize)>,
 }
 
+/// A cell (x, y).
+type Xy = (usize, usize);
+
 /// The layouts of environments.md Section 1.1, as `(n, k, start, rocks)`.
-const LAYOUTS: [(usize, usize, (usize, usize), &[(usize, usize)]); 5] = [
+const LAYOUTS: [(usize, usize, Xy, &[Xy]); 5] = [
     (4, 4, (0, 2), &[(3, 1), (2, 1), (1, 3), (1, 0)]),
     (5, 5, (0, 2), &[(2, 4), (0, 4), (3, 3), (2, 2), (4, 1)]),
     (
@@ -360,19 +363,39 @@ mod tests {
         assert_eq!(g.act(&mut s, action::SAMPLE), outcome(10.0, false));
         assert_eq!(s.collected, 0b01000);
         assert_eq!(s.readable_good(), 0, "a collected rock reads bad");
-        assert_eq!(g.act(&mut s, action::SAMPLE), outcome(-100.0, false), "collected");
+        assert_eq!(
+            g.act(&mut s, action::SAMPLE),
+            outcome(-100.0, false),
+            "collected"
+        );
         s.x = 4;
         s.y = 1;
-        assert_eq!(g.act(&mut s, action::SAMPLE), outcome(-10.0, false), "bad rock");
+        assert_eq!(
+            g.act(&mut s, action::SAMPLE),
+            outcome(-10.0, false),
+            "bad rock"
+        );
         s.y = 0;
-        assert_eq!(g.act(&mut s, action::SAMPLE), outcome(-100.0, false), "no rock");
-        assert_eq!(g.act(&mut s, action::SOUTH), outcome(-100.0, true), "S edge");
+        assert_eq!(
+            g.act(&mut s, action::SAMPLE),
+            outcome(-100.0, false),
+            "no rock"
+        );
+        assert_eq!(
+            g.act(&mut s, action::SOUTH),
+            outcome(-100.0, true),
+            "S edge"
+        );
         assert_eq!(g.act(&mut s, action::EAST), outcome(10.0, true), "exit");
         assert_eq!((s.x, s.y), (4, 0));
         let mut s = g.start_state(0);
         assert_eq!(g.act(&mut s, action::WEST), outcome(-100.0, true), "W edge");
         s.y = 4;
-        assert_eq!(g.act(&mut s, action::NORTH), outcome(-100.0, true), "N edge");
+        assert_eq!(
+            g.act(&mut s, action::NORTH),
+            outcome(-100.0, true),
+            "N edge"
+        );
         assert_eq!(g.act(&mut s, action::EAST), outcome(0.0, false));
         assert_eq!((s.x, s.y), (1, 4));
     }
@@ -393,17 +416,29 @@ mod tests {
         let mut legal = [false; 5];
         let mut s = g.start_state(0b11111);
         g.legal_moves(&s, &mut legal);
-        assert_eq!(legal, [true, true, true, false, false], "(0,2): no W, no rock");
+        assert_eq!(
+            legal,
+            [true, true, true, false, false],
+            "(0,2): no W, no rock"
+        );
         s.x = 2;
         s.y = 4;
         g.legal_moves(&s, &mut legal);
-        assert_eq!(legal, [false, true, true, true, true], "(2,4): rock 0, no N");
+        assert_eq!(
+            legal,
+            [false, true, true, true, true],
+            "(2,4): rock 0, no N"
+        );
         s.collected = 1;
         g.legal_moves(&s, &mut legal);
         assert!(!legal[action::SAMPLE], "rock 0 collected");
         s.x = 4;
         s.y = 0;
         g.legal_moves(&s, &mut legal);
-        assert_eq!(legal, [true, true, false, true, false], "E is legal at the exit");
+        assert_eq!(
+            legal,
+            [true, true, false, true, false],
+            "E is legal at the exit"
+        );
     }
 }

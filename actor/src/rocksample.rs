@@ -241,6 +241,9 @@ mod tests {
         };
         assert_eq!(input[8..18], row(f32::from(reading), Some(8))[..]);
         assert_eq!(input[18..28], row(0.0, Some(action::EAST))[..]);
-        assert!(input[28..].iter().all(|&v| v == 0.0), "reset row and unfilled rows");
+        assert!(
+            input[28..].iter().all(|&v| v == 0.0),
+            "reset row and unfilled rows"
+        );
     }
 }

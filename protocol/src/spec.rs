@@ -84,7 +84,8 @@ mod tests {
 
     #[test]
     fn each_broken_field_is_named_in_the_error() {
-        let cases: [(fn(&mut EnvSpec), &str); 5] = [
+        type Breaker = fn(&mut EnvSpec);
+        let cases: [(Breaker, &str); 5] = [
             (|s| s.input_dim = 0, "input_dim"),
             (|s| s.n_actions = 1, "n_actions"),
             (|s| s.discount = 1.5, "discount"),

@@ -27,7 +27,10 @@ fn json(output: &Output) -> serde_json::Value {
 fn assert_usage_error(output: &Output, needle: &str) {
     assert_eq!(output.status.code(), Some(2), "{output:?}");
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(stderr.contains(needle), "{stderr:?} should mention {needle:?}");
+    assert!(
+        stderr.contains(needle),
+        "{stderr:?} should mention {needle:?}"
+    );
     assert_eq!(stderr.trim_end().lines().count(), 1, "one line: {stderr:?}");
 }
 
@@ -46,7 +49,14 @@ fn info_prints_the_spec_as_json() {
 fn info_in_text_names_every_field() {
     let out = actor(&["info", "--env", "pocman"]);
     let text = String::from_utf8(out.stdout).unwrap();
-    for field in ["input_dim", "210", "n_actions", "discount", "horizon", "reward_scale"] {
+    for field in [
+        "input_dim",
+        "210",
+        "n_actions",
+        "discount",
+        "horizon",
+        "reward_scale",
+    ] {
         assert!(text.contains(field), "{text}");
     }
 }
@@ -60,28 +70,78 @@ fn an_unknown_env_is_a_one_line_error_listing_the_valid_ids_with_exit_code_2() {
         assert!(stderr.contains(id), "{stderr}");
     }
     assert_usage_error(
-        &actor(&["rollout", "--env", "x", "--policy", "legal", "--episodes", "1", "--seed", "1"]),
+        &actor(&[
+            "rollout",
+            "--env",
+            "x",
+            "--policy",
+            "legal",
+            "--episodes",
+            "1",
+            "--seed",
+            "1",
+        ]),
         "valid ids",
     );
 }
 
 #[test]
 fn bad_options_and_flags_are_refused_by_name() {
-    assert_usage_error(&actor(&["info", "--env", "pocman", "--set", "bogus=1"]), "bogus");
-    assert_usage_error(&actor(&["info", "--env", "pocman", "--set", "edge=stay"]), "edge");
-    assert_usage_error(&actor(&["info", "--env", "pocman", "--set", "ghosts"]), "KEY=VALUE");
-    assert_usage_error(&actor(&["info", "--env", "pocman", "--set", "ghosts=x"]), "ghosts");
-    let zero = ["rollout", "--env", "pocman", "--policy", "legal", "--episodes", "0", "--seed", "1"];
+    assert_usage_error(
+        &actor(&["info", "--env", "pocman", "--set", "bogus=1"]),
+        "bogus",
+    );
+    assert_usage_error(
+        &actor(&["info", "--env", "pocman", "--set", "edge=stay"]),
+        "edge",
+    );
+    assert_usage_error(
+        &actor(&["info", "--env", "pocman", "--set", "ghosts"]),
+        "KEY=VALUE",
+    );
+    assert_usage_error(
+        &actor(&["info", "--env", "pocman", "--set", "ghosts=x"]),
+        "ghosts",
+    );
+    let zero = [
+        "rollout",
+        "--env",
+        "pocman",
+        "--policy",
+        "legal",
+        "--episodes",
+        "0",
+        "--seed",
+        "1",
+    ];
     assert_eq!(actor(&zero).status.code(), Some(2));
-    let bad_policy = ["rollout", "--env", "pocman", "--policy", "smart", "--episodes", "1", "--seed", "1"];
+    let bad_policy = [
+        "rollout",
+        "--env",
+        "pocman",
+        "--policy",
+        "smart",
+        "--episodes",
+        "1",
+        "--seed",
+        "1",
+    ];
     assert_eq!(actor(&bad_policy).status.code(), Some(2));
 }
 
 #[test]
 fn options_reach_the_environment() {
     let v = json(&actor(&[
-        "info", "--env", "pocman", "--set", "history_length=4", "--set", "smell=manhattan",
-        "--set", "extra_ghost=true", "--json",
+        "info",
+        "--env",
+        "pocman",
+        "--set",
+        "history_length=4",
+        "--set",
+        "smell=manhattan",
+        "--set",
+        "extra_ghost=true",
+        "--json",
     ]));
     assert_eq!(v["input_dim"], 56);
 }
@@ -89,12 +149,29 @@ fn options_reach_the_environment() {
 #[test]
 fn rollout_prints_every_key_and_east_exits_the_grid() {
     let v = json(&actor(&[
-        "rollout", "--env", "fvrs-5-5-full", "--policy", "east", "--episodes", "20", "--seed", "3",
+        "rollout",
+        "--env",
+        "fvrs-5-5-full",
+        "--policy",
+        "east",
+        "--episodes",
+        "20",
+        "--seed",
+        "3",
         "--json",
     ]));
     let keys = [
-        "env", "policy", "episodes", "seed", "horizon", "return_mean", "return_stderr",
-        "disc_return_mean", "disc_return_stderr", "length_mean", "length_stderr",
+        "env",
+        "policy",
+        "episodes",
+        "seed",
+        "horizon",
+        "return_mean",
+        "return_stderr",
+        "disc_return_mean",
+        "disc_return_stderr",
+        "length_mean",
+        "length_stderr",
         "terminated_frac",
     ];
     let object = v.as_object().unwrap();
@@ -115,15 +192,35 @@ fn rollout_prints_every_key_and_east_exits_the_grid() {
 #[test]
 fn the_horizon_flag_caps_episodes_and_zero_removes_the_cap() {
     let capped = json(&actor(&[
-        "rollout", "--env", "fvrs-5-5-full", "--policy", "random", "--episodes", "500", "--seed", "1",
-        "--horizon", "3", "--json",
+        "rollout",
+        "--env",
+        "fvrs-5-5-full",
+        "--policy",
+        "random",
+        "--episodes",
+        "500",
+        "--seed",
+        "1",
+        "--horizon",
+        "3",
+        "--json",
     ]));
     assert_eq!(capped["horizon"], 3);
     assert!(capped["length_mean"].as_f64().unwrap() <= 3.0);
     assert!(capped["terminated_frac"].as_f64().unwrap() < 1.0);
     let uncapped = json(&actor(&[
-        "rollout", "--env", "pocman", "--policy", "legal", "--episodes", "50", "--seed", "1",
-        "--horizon", "0", "--json",
+        "rollout",
+        "--env",
+        "pocman",
+        "--policy",
+        "legal",
+        "--episodes",
+        "50",
+        "--seed",
+        "1",
+        "--horizon",
+        "0",
+        "--json",
     ]));
     assert_eq!(uncapped["horizon"], 0);
     assert_eq!(uncapped["terminated_frac"], 1.0);
@@ -132,7 +229,15 @@ fn the_horizon_flag_caps_episodes_and_zero_removes_the_cap() {
 #[test]
 fn rollouts_give_the_same_numbers_whatever_the_thread_count() {
     let args = [
-        "rollout", "--env", "pocman", "--policy", "random", "--episodes", "3000", "--seed", "12",
+        "rollout",
+        "--env",
+        "pocman",
+        "--policy",
+        "random",
+        "--episodes",
+        "3000",
+        "--seed",
+        "12",
         "--json",
     ];
     let one = actor_with_threads(&args, Some(1));
@@ -142,7 +247,18 @@ fn rollouts_give_the_same_numbers_whatever_the_thread_count() {
     assert_eq!(one.stdout, two.stdout);
     assert_eq!(one.stdout, five.stdout);
     let other_seed = actor_with_threads(
-        &["rollout", "--env", "pocman", "--policy", "random", "--episodes", "3000", "--seed", "13", "--json"],
+        &[
+            "rollout",
+            "--env",
+            "pocman",
+            "--policy",
+            "random",
+            "--episodes",
+            "3000",
+            "--seed",
+            "13",
+            "--json",
+        ],
         Some(2),
     );
     assert_ne!(one.stdout, other_seed.stdout);

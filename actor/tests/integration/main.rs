@@ -5,5 +5,6 @@
 //! * `statistics`: Pocman's baseline returns against environments.md Section 3.11.
 
 mod cli;
+mod pocman_reference;
 mod properties;
 mod statistics;

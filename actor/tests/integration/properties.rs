@@ -11,7 +11,11 @@ fn allowed_rewards(id: &str, scale: f64) -> Vec<f32> {
         let mut set = Vec::new();
         for bump in [0.0, -25.0] {
             for ghost in [0.0, 25.0, -100.0] {
-                let foods: &[f64] = if ghost == -100.0 { &[0.0] } else { &[0.0, 10.0, 1000.0] };
+                let foods: &[f64] = if ghost == -100.0 {
+                    &[0.0]
+                } else {
+                    &[0.0, 10.0, 1000.0]
+                };
                 for food in foods {
                     set.push(-1.0 + bump + ghost + food);
                 }
@@ -34,10 +38,17 @@ fn run(id: &str, seed: u64, actions: &[u32]) -> Result<(), TestCaseError> {
     let mut steps = 0u32;
     for &a in actions {
         env.write_input(&mut input);
-        prop_assert!(input.iter().all(|v| [-1.0, 0.0, 1.0].contains(v)), "{id}: {input:?}");
+        prop_assert!(
+            input.iter().all(|v| [-1.0, 0.0, 1.0].contains(v)),
+            "{id}: {input:?}"
+        );
         let step = env.step(a as usize % spec.n_actions, &mut rng);
         steps += 1;
-        prop_assert!(allowed.contains(&step.reward), "{id}: reward {}", step.reward);
+        prop_assert!(
+            allowed.contains(&step.reward),
+            "{id}: reward {}",
+            step.reward
+        );
         prop_assert!(!(step.terminated && step.truncated));
         prop_assert!(step.truncated == (!step.terminated && Some(steps) == spec.horizon));
         if step.done() {

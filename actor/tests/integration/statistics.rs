@@ -13,7 +13,10 @@ fn check(policy: BaselinePolicy, spec_return: (f64, f64), spec_length: (f64, f64
     };
     let env = make_env(&config).unwrap();
     let r = RolloutReport::new(&env, policy, EPISODES, 20_261_214);
-    assert_eq!(r.terminated_frac, 1.0, "no cap: every episode ends in a terminal state");
+    assert_eq!(
+        r.terminated_frac, 1.0,
+        "no cap: every episode ends in a terminal state"
+    );
     let within = |ours: f64, ours_se: f64, (spec, spec_se): (f64, f64)| {
         (ours - spec).abs() <= 4.0 * (ours_se * ours_se + spec_se * spec_se).sqrt()
     };

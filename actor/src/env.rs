@@ -46,6 +46,13 @@ pub trait Env: Send {
     /// Starts a new episode, drawing the initial state from `rng`.
     fn reset(&mut self, rng: &mut EnvRng);
 
+    /// Starts a new episode from the stream of `seed` and returns that stream, to step on.
+    fn reset_with_seed(&mut self, seed: u64) -> EnvRng {
+        let mut rng = protocol::stream_rng(seed, &[]);
+        self.reset(&mut rng);
+        rng
+    }
+
     /// Applies `action` (in `0..n_actions`) and advances the state. Calling it after the
     /// episode is done is a caller error; the result is unspecified but never a panic.
     fn step(&mut self, action: usize, rng: &mut EnvRng) -> Step;
@@ -92,6 +99,23 @@ impl EpisodeClock {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn reset_with_seed_is_reset_on_the_seeds_stream() {
+        use crate::registry::{EnvConfig, make_env};
+        let mut a = make_env(&EnvConfig::new("pocman")).unwrap();
+        let mut b = a.clone();
+        let mut rng_a = a.reset_with_seed(5);
+        let mut rng_b = protocol::stream_rng(5, &[]);
+        b.reset(&mut rng_b);
+        let (mut ia, mut ib) = (vec![0.0; 210], vec![0.0; 210]);
+        for t in 0..50 {
+            assert_eq!(a.step(t % 4, &mut rng_a), b.step(t % 4, &mut rng_b));
+            a.write_input(&mut ia);
+            b.write_input(&mut ib);
+            assert_eq!(ia, ib);
+        }
+    }
 
     #[test]
     fn the_clock_truncates_at_the_horizon_and_never_a_terminal_step() {

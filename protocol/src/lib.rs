@@ -16,9 +16,11 @@
 //! policy networks) live here too, for the same reason: both sides must read them alike.
 
 pub mod draw;
+pub mod network;
 pub mod seeding;
 mod spec;
 
 pub use draw::{Chance, Draw};
+pub use network::{Network, NetworkConfig};
 pub use seeding::{StreamRng, stream_rng};
 pub use spec::{EnvSpec, SpecError};

@@ -278,7 +278,7 @@ impl Network {
                     }
                 }
                 for v in row.iter_mut() {
-                    *v = v.tanh();
+                    *v = tanh(*v);
                 }
             }
         }
@@ -362,6 +362,14 @@ pub struct RowScratch {
     logits: Vec<f64>,
 }
 
+/// tanh through `exp`: within 4e-16 of the exact value (absolute), about twice as fast as
+/// the C library's, whose `expm1` dominated the forward pass. Both evaluation paths use it,
+/// so actor and learner agree to rounding.
+#[inline]
+pub fn tanh(x: f64) -> f64 {
+    1.0 - 2.0 / ((2.0 * x).exp() + 1.0)
+}
+
 #[inline]
 fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
     for (yi, xi) in y.iter_mut().zip(x) {
@@ -410,6 +418,25 @@ fn mat_mut(data: &mut [f64], rows: usize, cols: usize) -> MatMut<'_, f64> {
 /// `dst (+)= lhs * rhs`, sequential (the chunking is the parallelism).
 fn gemm(dst: MatMut<'_, f64>, accum: Accum, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>) {
     matmul(dst, accum, lhs, rhs, 1.0, Par::Seq);
+    clear_upper_vector_state();
+}
+
+/// faer's AVX-512 kernels return with the upper halves of the vector registers dirty; the
+/// SSE code after them (libm's `exp` among it) then runs many times slower. `vzeroupper`
+/// clears that state.
+#[inline]
+fn clear_upper_vector_state() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx")]
+        fn zero_upper() {
+            std::arch::x86_64::_mm256_zeroupper();
+        }
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX, checked just above.
+            unsafe { zero_upper() }
+        }
+    }
 }
 
 impl Chunk {
@@ -455,7 +482,7 @@ impl Chunk {
                 w,
             );
             for v in out.iter_mut() {
-                *v = v.tanh();
+                *v = tanh(*v);
             }
             self.hidden[l] = out;
         }

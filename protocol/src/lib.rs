@@ -15,11 +15,14 @@
 //! Later parts of the system (the slot-batch layout, the transports, the wire types and the
 //! policy networks) live here too, for the same reason: both sides must read them alike.
 
+pub mod batch;
 pub mod draw;
 pub mod network;
 pub mod seeding;
 mod spec;
+pub mod transport;
 
+pub use batch::{BatchError, BatchMeta, SlotBatch, SlotBatchView};
 pub use draw::{Chance, Draw};
 pub use network::{Network, NetworkConfig};
 pub use seeding::{StreamRng, stream_rng};

@@ -1,0 +1,362 @@
+//! How actors and the learner talk: work, weights, batches.
+//!
+//! The exchange is pull-based (architecture.md Section 3): an actor asks for work, the
+//! learner answers with a slot to sample (or "wait", or "shutdown"), the actor fetches the
+//! weights of the version the answer names, samples, and sends the batch. A crashed or slow
+//! actor needs no special case: its slot simply goes back to the queue.
+//!
+//! [`ActorTransport`] and [`LearnerTransport`] are the two ends. The actor writes a batch in
+//! place into memory the transport lends it ([`ActorTransport::send_batch_with`]), and the
+//! learner reads received batches in place ([`ReceivedBatch::view`]), so a shared-memory
+//! transport needs no copy beyond the one from the actor's staging rows. [`in_process`]
+//! implements both ends over channels, for the single-process mode and the tests.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::batch::{BatchMeta, SlotBatch, SlotBatchView};
+
+/// One slot of one iteration, to be sampled with the weights of `policy_version`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WorkItem {
+    pub iteration: u64,
+    pub policy_version: u64,
+    pub slot: u32,
+    /// Environment copies stepped in lockstep.
+    pub copies: u32,
+    /// Each copy runs whole episodes until it has at least this many steps.
+    pub steps_per_copy: u32,
+    /// The run's seed; copy c draws from the streams at `(seed, iteration, slot, c)`.
+    pub seed: u64,
+}
+
+/// The learner's answer to a work request.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WorkReply {
+    Work(WorkItem),
+    /// Nothing to do now: ask again after the next "work ready" signal or a timeout.
+    Wait,
+    /// The run is over.
+    Shutdown,
+}
+
+/// A weights message: the parameters of one policy version.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Weights {
+    pub policy_version: u64,
+    pub iteration: u64,
+    pub params: Arc<[f32]>,
+}
+
+/// The size of a batch about to be written.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BatchShape {
+    pub meta: BatchMeta,
+    pub input_dim: usize,
+    pub n_actions: usize,
+    pub n_steps: usize,
+    pub n_episodes: usize,
+}
+
+/// A batch's arrays, lent for writing.
+pub struct SlotBatchMut<'a> {
+    pub inputs: &'a mut [f32],
+    pub actions: &'a mut [u32],
+    pub rewards: &'a mut [f32],
+    pub terminated: &'a mut [u8],
+    pub truncated: &'a mut [u8],
+    pub behaviour_probs: &'a mut [f32],
+    pub episode_starts: &'a mut [u32],
+}
+
+/// Why a transport operation failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TransportError {
+    #[error("the other side is gone: {0}")]
+    Disconnected(String),
+    #[error("transport: {0}")]
+    Other(String),
+}
+
+/// The actor's end.
+pub trait ActorTransport {
+    /// Asks for work; waits up to `timeout` for the answer (`Ok(None)` if none came).
+    fn request_work(&mut self, timeout: Duration) -> Result<Option<WorkReply>, TransportError>;
+
+    /// The weights of `policy_version`, waiting up to `timeout` for them to be published.
+    fn weights(
+        &mut self,
+        policy_version: u64,
+        timeout: Duration,
+    ) -> Result<Option<Weights>, TransportError>;
+
+    /// Lends memory for a batch of `shape`, lets `fill` write it, and sends it.
+    fn send_batch_with(
+        &mut self,
+        shape: BatchShape,
+        fill: &mut dyn FnMut(SlotBatchMut<'_>),
+    ) -> Result<(), TransportError>;
+}
+
+/// A batch as the learner received it, readable in place.
+pub trait ReceivedBatch {
+    fn view(&self) -> SlotBatchView<'_>;
+}
+
+impl ReceivedBatch for SlotBatch {
+    fn view(&self) -> SlotBatchView<'_> {
+        SlotBatch::view(self)
+    }
+}
+
+/// Something an actor did, as the learner sees it.
+pub enum LearnerEvent<B> {
+    WorkRequested { actor_id: u32 },
+    Batch(B),
+}
+
+/// The learner's end.
+pub trait LearnerTransport {
+    type Batch: ReceivedBatch;
+
+    /// Makes `weights` the current version for every actor, late ones included.
+    fn publish_weights(&mut self, weights: Weights) -> Result<(), TransportError>;
+
+    /// Waits up to `timeout` for the next event.
+    fn next_event(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<Option<LearnerEvent<Self::Batch>>, TransportError>;
+
+    /// Answers actor `actor_id`'s outstanding request.
+    fn reply(&mut self, actor_id: u32, reply: WorkReply) -> Result<(), TransportError>;
+}
+
+/// Both ends over channels in one process.
+pub mod in_process {
+    use std::collections::HashMap;
+    use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
+    use std::sync::{Arc, Condvar, Mutex};
+    use std::time::Duration;
+
+    use super::*;
+
+    enum ToLearner {
+        Request { actor_id: u32, reply_to: Sender<WorkReply> },
+        Batch(SlotBatch),
+    }
+
+    #[derive(Default)]
+    struct Published {
+        weights: Mutex<Option<Weights>>,
+        changed: Condvar,
+    }
+
+    /// The learner's end; [`InProcessLearner::connect`] makes actor ends.
+    pub struct InProcessLearner {
+        to_learner: Sender<ToLearner>,
+        inbox: Receiver<ToLearner>,
+        published: Arc<Published>,
+        waiting: HashMap<u32, Sender<WorkReply>>,
+    }
+
+    /// An actor's end.
+    pub struct InProcessActor {
+        actor_id: u32,
+        to_learner: Sender<ToLearner>,
+        published: Arc<Published>,
+    }
+
+    impl Default for InProcessLearner {
+        fn default() -> Self {
+            Self::new()
+        }
+    }
+
+    impl InProcessLearner {
+        pub fn new() -> Self {
+            let (to_learner, inbox) = channel();
+            Self {
+                to_learner,
+                inbox,
+                published: Arc::default(),
+                waiting: HashMap::new(),
+            }
+        }
+
+        /// An actor end with id `actor_id`, for any thread.
+        pub fn connect(&self, actor_id: u32) -> InProcessActor {
+            InProcessActor {
+                actor_id,
+                to_learner: self.to_learner.clone(),
+                published: Arc::clone(&self.published),
+            }
+        }
+    }
+
+    impl LearnerTransport for InProcessLearner {
+        type Batch = SlotBatch;
+
+        fn publish_weights(&mut self, weights: Weights) -> Result<(), TransportError> {
+            let mut current = self.published.weights.lock().expect("weights lock");
+            *current = Some(weights);
+            self.published.changed.notify_all();
+            Ok(())
+        }
+
+        fn next_event(
+            &mut self,
+            timeout: Duration,
+        ) -> Result<Option<LearnerEvent<SlotBatch>>, TransportError> {
+            match self.inbox.recv_timeout(timeout) {
+                Ok(ToLearner::Request { actor_id, reply_to }) => {
+                    self.waiting.insert(actor_id, reply_to);
+                    Ok(Some(LearnerEvent::WorkRequested { actor_id }))
+                }
+                Ok(ToLearner::Batch(b)) => Ok(Some(LearnerEvent::Batch(b))),
+                Err(RecvTimeoutError::Timeout) => Ok(None),
+                // The learner holds a sender itself, so this cannot happen; say so if it does.
+                Err(RecvTimeoutError::Disconnected) => {
+                    Err(TransportError::Disconnected("every actor end dropped".into()))
+                }
+            }
+        }
+
+        fn reply(&mut self, actor_id: u32, reply: WorkReply) -> Result<(), TransportError> {
+            let to = self.waiting.remove(&actor_id).ok_or_else(|| {
+                TransportError::Other(format!("actor {actor_id} has no outstanding request"))
+            })?;
+            // An actor that has gone away no longer needs an answer.
+            let _ = to.send(reply);
+            Ok(())
+        }
+    }
+
+    impl ActorTransport for InProcessActor {
+        fn request_work(
+            &mut self,
+            timeout: Duration,
+        ) -> Result<Option<WorkReply>, TransportError> {
+            let (reply_to, replies) = channel();
+            self.to_learner
+                .send(ToLearner::Request {
+                    actor_id: self.actor_id,
+                    reply_to,
+                })
+                .map_err(|_| TransportError::Disconnected("the learner is gone".into()))?;
+            match replies.recv_timeout(timeout) {
+                Ok(reply) => Ok(Some(reply)),
+                Err(RecvTimeoutError::Timeout) => Ok(None),
+                Err(RecvTimeoutError::Disconnected) => {
+                    Err(TransportError::Disconnected("the learner is gone".into()))
+                }
+            }
+        }
+
+        fn weights(
+            &mut self,
+            policy_version: u64,
+            timeout: Duration,
+        ) -> Result<Option<Weights>, TransportError> {
+            let current = self.published.weights.lock().expect("weights lock");
+            let (current, _) = self
+                .published
+                .changed
+                .wait_timeout_while(current, timeout, |w| {
+                    w.as_ref().is_none_or(|w| w.policy_version < policy_version)
+                })
+                .expect("weights lock");
+            Ok(current
+                .as_ref()
+                .filter(|w| w.policy_version == policy_version)
+                .cloned())
+        }
+
+        fn send_batch_with(
+            &mut self,
+            shape: BatchShape,
+            fill: &mut dyn FnMut(SlotBatchMut<'_>),
+        ) -> Result<(), TransportError> {
+            let n = shape.n_steps;
+            let mut batch = SlotBatch {
+                meta: shape.meta,
+                input_dim: shape.input_dim,
+                n_actions: shape.n_actions,
+                inputs: vec![0.0; n * shape.input_dim],
+                actions: vec![0; n],
+                rewards: vec![0.0; n],
+                terminated: vec![0; n],
+                truncated: vec![0; n],
+                behaviour_probs: vec![0.0; n],
+                episode_starts: vec![0; shape.n_episodes],
+            };
+            fill(SlotBatchMut {
+                inputs: &mut batch.inputs,
+                actions: &mut batch.actions,
+                rewards: &mut batch.rewards,
+                terminated: &mut batch.terminated,
+                truncated: &mut batch.truncated,
+                behaviour_probs: &mut batch.behaviour_probs,
+                episode_starts: &mut batch.episode_starts,
+            });
+            self.to_learner
+                .send(ToLearner::Batch(batch))
+                .map_err(|_| TransportError::Disconnected("the learner is gone".into()))
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn work_weights_and_batches_make_the_round_trip() {
+            let mut learner = InProcessLearner::new();
+            let mut actor = learner.connect(3);
+            let t = std::thread::spawn(move || {
+                let reply = actor.request_work(Duration::from_secs(10)).unwrap().unwrap();
+                let WorkReply::Work(item) = reply else { panic!("{reply:?}") };
+                let w = actor.weights(item.policy_version, Duration::from_secs(10)).unwrap().unwrap();
+                let shape = BatchShape {
+                    meta: BatchMeta { actor_id: 3, policy_version: w.policy_version, iteration: item.iteration, slot: item.slot },
+                    input_dim: 1,
+                    n_actions: 2,
+                    n_steps: 1,
+                    n_episodes: 1,
+                };
+                actor
+                    .send_batch_with(shape, &mut |b| {
+                        b.inputs[0] = w.params[0];
+                        b.actions[0] = 1;
+                        b.terminated[0] = 1;
+                        b.behaviour_probs[0] = 0.5;
+                    })
+                    .unwrap();
+            });
+            let Some(LearnerEvent::WorkRequested { actor_id }) =
+                learner.next_event(Duration::from_secs(10)).unwrap()
+            else {
+                panic!("expected a request")
+            };
+            assert_eq!(actor_id, 3);
+            let item = WorkItem { iteration: 4, policy_version: 7, slot: 2, copies: 1, steps_per_copy: 1, seed: 1 };
+            learner.reply(3, WorkReply::Work(item)).unwrap();
+            learner
+                .publish_weights(Weights { policy_version: 7, iteration: 4, params: vec![0.25f32].into() })
+                .unwrap();
+            let Some(LearnerEvent::Batch(b)) = learner.next_event(Duration::from_secs(10)).unwrap() else {
+                panic!("expected a batch")
+            };
+            t.join().unwrap();
+            assert_eq!(b.view().validate(), Ok(()));
+            assert_eq!((b.meta.slot, b.meta.iteration, b.inputs[0]), (2, 4, 0.25));
+        }
+
+        #[test]
+        fn an_actor_waiting_for_a_version_not_yet_published_times_out() {
+            let learner = InProcessLearner::new();
+            let mut actor = learner.connect(0);
+            assert_eq!(actor.weights(1, Duration::from_millis(20)).unwrap(), None);
+        }
+    }
+}

@@ -16,6 +16,8 @@ pub mod registry;
 pub mod rocks;
 pub mod rocksample;
 pub mod rollout;
+pub mod runtime;
+pub mod sampler;
 pub mod vec_env;
 
 pub use env::{Env, EnvRng, EpisodeClock, Step};

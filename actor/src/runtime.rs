@@ -1,0 +1,64 @@
+//! The actor's loop: ask for work, fetch the weights it names, sample, send; until told to
+//! stop. The same loop runs inside an `actor` process (over iceoryx2) and on a thread of the
+//! single-process mode (over the in-process transport).
+
+use std::time::Duration;
+
+use protocol::transport::{ActorTransport, TransportError, WorkReply};
+
+use crate::env::Env;
+use crate::sampler::SlotSampler;
+
+/// How long each blocking call may wait before the loop looks around again.
+#[derive(Clone, Copy, Debug)]
+pub struct ActorTimeouts {
+    pub work: Duration,
+    pub weights: Duration,
+}
+
+impl Default for ActorTimeouts {
+    fn default() -> Self {
+        Self {
+            work: Duration::from_millis(500),
+            weights: Duration::from_millis(500),
+        }
+    }
+}
+
+/// What an actor did before it was told to stop.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ActorReport {
+    pub slots: u64,
+    pub steps: u64,
+}
+
+/// Serves work until the learner says shutdown (or goes away, which is an error).
+pub fn run_actor<T: ActorTransport, E: Env + Clone>(
+    transport: &mut T,
+    sampler: &mut SlotSampler<E>,
+    actor_id: u32,
+    timeouts: ActorTimeouts,
+) -> Result<ActorReport, TransportError> {
+    let mut report = ActorReport::default();
+    loop {
+        let item = match transport.request_work(timeouts.work)? {
+            None | Some(WorkReply::Wait) => continue,
+            Some(WorkReply::Shutdown) => return Ok(report),
+            Some(WorkReply::Work(item)) => item,
+        };
+        if sampler.policy_version() != Some(item.policy_version) {
+            // A slot starts only once the weights it names are here.
+            let weights = loop {
+                if let Some(w) = transport.weights(item.policy_version, timeouts.weights)? {
+                    break w;
+                }
+            };
+            sampler.set_weights(&weights);
+        }
+        sampler.sample(&item, actor_id);
+        let shape = sampler.shape();
+        transport.send_batch_with(shape, &mut |out| sampler.write(out))?;
+        report.slots += 1;
+        report.steps += shape.n_steps as u64;
+    }
+}

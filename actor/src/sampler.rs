@@ -1,0 +1,315 @@
+//! Sampling one slot of an iteration (architecture.md Section 4).
+//!
+//! Slot j of iteration K steps `copies` environment copies in lockstep; copy c draws its
+//! dynamics from the stream at `(seed, K, j, c, 0)` and its actions from `(seed, K, j, c, 1)`,
+//! and runs whole episodes until it has at least `steps_per_copy` steps, finishing the
+//! episode it is in (no episode is cut or dropped for being long). The slot's episodes are
+//! ordered by (copy, episode), staged per copy, and copied once into the outgoing batch.
+//! Action probabilities come from the network's per-row kernel, so a copy's trajectory does
+//! not depend on which copies run beside it or which process runs the slot.
+
+use protocol::network::RowScratch;
+use protocol::transport::{BatchShape, SlotBatchMut, Weights, WorkItem};
+use protocol::{BatchMeta, Draw, Network, stream_rng};
+
+use crate::env::Env;
+use crate::vec_env::{CopyStep, VecEnv};
+
+/// Stream purposes below a copy's path.
+const ENV_STREAM: u64 = 0;
+const POLICY_STREAM: u64 = 1;
+
+/// One copy's steps, waiting to be copied into the batch.
+#[derive(Clone, Debug, Default)]
+struct Staging {
+    inputs: Vec<f32>,
+    actions: Vec<u32>,
+    rewards: Vec<f32>,
+    terminated: Vec<u8>,
+    truncated: Vec<u8>,
+    behaviour_probs: Vec<f32>,
+    episode_starts: Vec<u32>,
+}
+
+impl Staging {
+    fn clear(&mut self) {
+        self.inputs.clear();
+        self.actions.clear();
+        self.rewards.clear();
+        self.terminated.clear();
+        self.truncated.clear();
+        self.behaviour_probs.clear();
+        self.episode_starts.clear();
+    }
+
+    fn steps(&self) -> usize {
+        self.actions.len()
+    }
+}
+
+/// Samples slots for one environment and one network; reuses its buffers across slots.
+pub struct SlotSampler<E> {
+    env: E,
+    network: Network,
+    params: Vec<f64>,
+    policy_version: Option<u64>,
+    scratch: RowScratch,
+    staging: Vec<Staging>,
+    meta: BatchMeta,
+}
+
+/// Draws an action from `probs` by inverting the cumulative distribution at one uniform draw.
+pub fn sample_action(probs: &[f64], rng: &mut impl Draw) -> usize {
+    let u = rng.unit();
+    let mut cumulative = 0.0;
+    for (a, p) in probs.iter().enumerate() {
+        cumulative += p;
+        if u < cumulative {
+            return a;
+        }
+    }
+    // Rounding can leave the total a hair below 1: the last action with any mass.
+    probs.iter().rposition(|&p| p > 0.0).unwrap_or(0)
+}
+
+impl<E: Env + Clone> SlotSampler<E> {
+    /// `network` must take the env's input size and actions.
+    pub fn new(env: E, network: Network) -> Self {
+        assert_eq!(env.spec().input_dim, network.input_dim(), "network input size");
+        assert_eq!(env.spec().n_actions, network.n_actions(), "network actions");
+        let scratch = network.row_scratch();
+        Self {
+            env,
+            params: vec![0.0; network.n_params()],
+            network,
+            policy_version: None,
+            scratch,
+            staging: Vec::new(),
+            meta: BatchMeta::default(),
+        }
+    }
+
+    pub fn network(&self) -> &Network {
+        &self.network
+    }
+
+    /// The version of the weights in use, if any.
+    pub fn policy_version(&self) -> Option<u64> {
+        self.policy_version
+    }
+
+    /// Adopts a weights message (f32 on the wire, evaluated in f64).
+    pub fn set_weights(&mut self, weights: &Weights) {
+        assert_eq!(weights.params.len(), self.params.len(), "weights length");
+        for (p, &w) in self.params.iter_mut().zip(weights.params.iter()) {
+            *p = f64::from(w);
+        }
+        self.policy_version = Some(weights.policy_version);
+    }
+
+    /// Samples the slot `item` names with the current weights; then [`Self::shape`] and
+    /// [`Self::write`] hand the result over.
+    pub fn sample(&mut self, item: &WorkItem, actor_id: u32) {
+        let copies = item.copies.max(1) as usize;
+        let quota = item.steps_per_copy.max(1) as usize;
+        let path = |c: usize, purpose| [item.iteration, u64::from(item.slot), c as u64, purpose];
+        let env_rngs = (0..copies)
+            .map(|c| stream_rng(item.seed, &path(c, ENV_STREAM)))
+            .collect();
+        let mut policy_rngs: Vec<_> = (0..copies)
+            .map(|c| stream_rng(item.seed, &path(c, POLICY_STREAM)))
+            .collect();
+        let mut envs = VecEnv::new(vec![self.env.clone(); copies], env_rngs);
+        self.staging.resize_with(copies, Staging::default);
+        for s in &mut self.staging {
+            s.clear();
+            s.episode_starts.push(0);
+        }
+        let (d, a) = (self.network.input_dim(), self.network.n_actions());
+        let mut inputs = vec![0.0f32; copies * d];
+        let mut probs = vec![0.0f64; a];
+        let mut actions = vec![0usize; copies];
+        let mut picked = vec![0.0f32; copies];
+        let mut outcomes = vec![CopyStep::default(); copies];
+        while envs.active() > 0 {
+            envs.write_inputs(&mut inputs);
+            for c in 0..copies {
+                if !envs.is_active(c) {
+                    continue;
+                }
+                let x = &inputs[c * d..(c + 1) * d];
+                self.network
+                    .probabilities(&self.params, x, &mut self.scratch, &mut probs);
+                actions[c] = sample_action(&probs, &mut policy_rngs[c]);
+                picked[c] = probs[actions[c]] as f32;
+            }
+            envs.step(&actions, &mut outcomes);
+            for c in 0..copies {
+                let out = outcomes[c];
+                if !out.stepped {
+                    continue;
+                }
+                let s = &mut self.staging[c];
+                s.inputs.extend_from_slice(&inputs[c * d..(c + 1) * d]);
+                s.actions.push(actions[c] as u32);
+                s.rewards.push(out.step.reward);
+                s.terminated.push(u8::from(out.step.terminated));
+                s.truncated.push(u8::from(out.step.truncated));
+                s.behaviour_probs.push(picked[c]);
+                if out.episode_length.is_some() {
+                    if s.steps() >= quota {
+                        envs.finish_after_episode(c);
+                    } else {
+                        s.episode_starts.push(s.steps() as u32);
+                    }
+                } else if s.steps() >= quota {
+                    envs.finish_after_episode(c);
+                }
+            }
+        }
+        self.meta = BatchMeta {
+            actor_id,
+            policy_version: self.policy_version.unwrap_or(0),
+            iteration: item.iteration,
+            slot: item.slot,
+        };
+    }
+
+    /// The size of the slot just sampled.
+    pub fn shape(&self) -> BatchShape {
+        BatchShape {
+            meta: self.meta,
+            input_dim: self.network.input_dim(),
+            n_actions: self.network.n_actions(),
+            n_steps: self.staging.iter().map(Staging::steps).sum(),
+            n_episodes: self.staging.iter().map(|s| s.episode_starts.len()).sum(),
+        }
+    }
+
+    /// Copies the staged steps, copy by copy, into a lent batch of [`Self::shape`].
+    pub fn write(&self, out: SlotBatchMut<'_>) {
+        let d = self.network.input_dim();
+        let (mut step, mut episode) = (0usize, 0usize);
+        for s in &self.staging {
+            let n = s.steps();
+            out.inputs[step * d..(step + n) * d].copy_from_slice(&s.inputs);
+            out.actions[step..step + n].copy_from_slice(&s.actions);
+            out.rewards[step..step + n].copy_from_slice(&s.rewards);
+            out.terminated[step..step + n].copy_from_slice(&s.terminated);
+            out.truncated[step..step + n].copy_from_slice(&s.truncated);
+            out.behaviour_probs[step..step + n].copy_from_slice(&s.behaviour_probs);
+            for (o, &start) in out.episode_starts[episode..].iter_mut().zip(&s.episode_starts) {
+                *o = start + step as u32;
+            }
+            step += n;
+            episode += s.episode_starts.len();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::registry::{EnvConfig, make_env};
+    use protocol::transport::ActorTransport;
+    use protocol::transport::in_process::InProcessLearner;
+    use protocol::{NetworkConfig, SlotBatch};
+
+    fn sampled(id: &str, item: WorkItem, weights_seed: u64) -> SlotBatch {
+        let env = make_env(&EnvConfig::new(id)).unwrap();
+        let spec = env.spec().clone();
+        let net = Network::new(&NetworkConfig::default(), spec.input_dim, spec.n_actions).unwrap();
+        let params: Vec<f32> = net
+            .init(&mut stream_rng(weights_seed, &[]))
+            .iter()
+            .map(|&p| p as f32)
+            .collect();
+        let mut sampler = SlotSampler::new(env, net);
+        sampler.set_weights(&Weights {
+            policy_version: 3,
+            iteration: item.iteration,
+            params: params.into(),
+        });
+        sampler.sample(&item, 9);
+        let learner = InProcessLearner::new();
+        let mut actor = learner.connect(9);
+        let shape = sampler.shape();
+        actor.send_batch_with(shape, &mut |out| sampler.write(out)).unwrap();
+        let mut learner = learner;
+        use protocol::transport::{LearnerEvent, LearnerTransport};
+        match learner.next_event(std::time::Duration::from_secs(1)).unwrap() {
+            Some(LearnerEvent::Batch(b)) => b,
+            _ => panic!("no batch"),
+        }
+    }
+
+    fn item(slot: u32, copies: u32, steps: u32) -> WorkItem {
+        WorkItem {
+            iteration: 5,
+            policy_version: 3,
+            slot,
+            copies,
+            steps_per_copy: steps,
+            seed: 11,
+        }
+    }
+
+    #[test]
+    fn a_slot_is_whole_episodes_of_every_copy_past_its_quota() {
+        let b = sampled("pocman", item(2, 3, 100), 1);
+        assert_eq!(b.view().validate(), Ok(()));
+        assert_eq!(b.meta, BatchMeta { actor_id: 9, policy_version: 3, iteration: 5, slot: 2 });
+        assert!(b.n_steps() >= 300);
+        let view = b.view();
+        // Each copy's last episode crosses its quota; every episode ends in a terminal or
+        // truncated step.
+        let ends: usize = b.terminated.iter().chain(&b.truncated).map(|&f| usize::from(f)).sum();
+        assert_eq!(ends, view.n_episodes());
+    }
+
+    #[test]
+    fn the_same_slot_gives_the_same_batch_and_another_slot_another() {
+        let a = sampled("fvrs-5-5-noise", item(1, 2, 50), 4);
+        let b = sampled("fvrs-5-5-noise", item(1, 2, 50), 4);
+        assert_eq!(a, b);
+        assert_ne!(a.actions, sampled("fvrs-5-5-noise", item(2, 2, 50), 4).actions);
+    }
+
+    #[test]
+    fn a_copy_samples_the_same_steps_whatever_the_number_of_copies() {
+        let one = sampled("pocman", item(0, 1, 60), 2);
+        let three = sampled("pocman", item(0, 3, 60), 2);
+        let n = one.n_steps();
+        assert_eq!(one.actions[..], three.actions[..n]);
+        assert_eq!(one.inputs[..], three.inputs[..n * 210]);
+        assert_eq!(one.behaviour_probs[..], three.behaviour_probs[..n]);
+    }
+
+    #[test]
+    fn recorded_probabilities_are_those_of_the_network() {
+        let b = sampled("fvrs-5-7-full", item(0, 2, 40), 6);
+        let net = Network::new(&NetworkConfig::default(), 17, 5).unwrap();
+        let params = net.init(&mut stream_rng(6, &[]));
+        let params: Vec<f64> = params.iter().map(|&p| f64::from(p as f32)).collect();
+        let mut scratch = net.row_scratch();
+        let mut probs = vec![0.0; 5];
+        for t in 0..b.n_steps() {
+            net.probabilities(&params, &b.inputs[t * 17..(t + 1) * 17], &mut scratch, &mut probs);
+            assert_eq!(b.behaviour_probs[t], probs[b.actions[t] as usize] as f32);
+        }
+    }
+
+    #[test]
+    fn action_sampling_inverts_the_distribution() {
+        let mut rng = stream_rng(1, &[]);
+        let probs = [0.2, 0.0, 0.5, 0.3];
+        let mut counts = [0u32; 4];
+        for _ in 0..40_000 {
+            counts[sample_action(&probs, &mut rng)] += 1;
+        }
+        assert_eq!(counts[1], 0);
+        for (c, p) in counts.iter().zip(probs) {
+            assert!((f64::from(*c) / 40_000.0 - p).abs() < 0.01);
+        }
+    }
+}

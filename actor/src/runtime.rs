@@ -42,7 +42,11 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
     let mut report = ActorReport::default();
     loop {
         let item = match transport.request_work(timeouts.work)? {
-            None | Some(WorkReply::Wait) => continue,
+            None => continue,
+            Some(WorkReply::Wait) => {
+                transport.wait_for_work(timeouts.work)?;
+                continue;
+            }
             Some(WorkReply::Shutdown) => return Ok(report),
             Some(WorkReply::Work(item)) => item,
         };

@@ -83,6 +83,9 @@ pub trait ActorTransport {
     /// Asks for work; waits up to `timeout` for the answer (`Ok(None)` if none came).
     fn request_work(&mut self, timeout: Duration) -> Result<Option<WorkReply>, TransportError>;
 
+    /// After a [`WorkReply::Wait`]: blocks until the learner signals new work, or `timeout`.
+    fn wait_for_work(&mut self, timeout: Duration) -> Result<(), TransportError>;
+
     /// The weights of `policy_version`, waiting up to `timeout` for them to be published.
     fn weights(
         &mut self,
@@ -251,6 +254,13 @@ pub mod in_process {
                     Err(TransportError::Disconnected("the learner is gone".into()))
                 }
             }
+        }
+
+        fn wait_for_work(&mut self, timeout: Duration) -> Result<(), TransportError> {
+            // New work comes with new weights here, so a publication is the signal.
+            let current = self.published.weights.lock().expect("weights lock");
+            let _ = self.published.changed.wait_timeout(current, timeout).expect("weights lock");
+            Ok(())
         }
 
         fn weights(

@@ -75,7 +75,11 @@ pub fn sample_action(probs: &[f64], rng: &mut impl Draw) -> usize {
 impl<E: Env + Clone> SlotSampler<E> {
     /// `network` must take the env's input size and actions.
     pub fn new(env: E, network: Network) -> Self {
-        assert_eq!(env.spec().input_dim, network.input_dim(), "network input size");
+        assert_eq!(
+            env.spec().input_dim,
+            network.input_dim(),
+            "network input size"
+        );
         assert_eq!(env.spec().n_actions, network.n_actions(), "network actions");
         let scratch = network.row_scratch();
         Self {
@@ -198,7 +202,10 @@ impl<E: Env + Clone> SlotSampler<E> {
             out.terminated[step..step + n].copy_from_slice(&s.terminated);
             out.truncated[step..step + n].copy_from_slice(&s.truncated);
             out.behaviour_probs[step..step + n].copy_from_slice(&s.behaviour_probs);
-            for (o, &start) in out.episode_starts[episode..].iter_mut().zip(&s.episode_starts) {
+            for (o, &start) in out.episode_starts[episode..]
+                .iter_mut()
+                .zip(&s.episode_starts)
+            {
                 *o = start + step as u32;
             }
             step += n;
@@ -234,10 +241,15 @@ mod tests {
         let learner = InProcessLearner::new();
         let mut actor = learner.connect(9);
         let shape = sampler.shape();
-        actor.send_batch_with(shape, &mut |out| sampler.write(out)).unwrap();
+        actor
+            .send_batch_with(shape, &mut |out| sampler.write(out))
+            .unwrap();
         let mut learner = learner;
         use protocol::transport::{LearnerEvent, LearnerTransport};
-        match learner.next_event(std::time::Duration::from_secs(1)).unwrap() {
+        match learner
+            .next_event(std::time::Duration::from_secs(1))
+            .unwrap()
+        {
             Some(LearnerEvent::Batch(b)) => b,
             _ => panic!("no batch"),
         }
@@ -258,12 +270,25 @@ mod tests {
     fn a_slot_is_whole_episodes_of_every_copy_past_its_quota() {
         let b = sampled("pocman", item(2, 3, 100), 1);
         assert_eq!(b.view().validate(), Ok(()));
-        assert_eq!(b.meta, BatchMeta { actor_id: 9, policy_version: 3, iteration: 5, slot: 2 });
+        assert_eq!(
+            b.meta,
+            BatchMeta {
+                actor_id: 9,
+                policy_version: 3,
+                iteration: 5,
+                slot: 2
+            }
+        );
         assert!(b.n_steps() >= 300);
         let view = b.view();
         // Each copy's last episode crosses its quota; every episode ends in a terminal or
         // truncated step.
-        let ends: usize = b.terminated.iter().chain(&b.truncated).map(|&f| usize::from(f)).sum();
+        let ends: usize = b
+            .terminated
+            .iter()
+            .chain(&b.truncated)
+            .map(|&f| usize::from(f))
+            .sum();
         assert_eq!(ends, view.n_episodes());
     }
 
@@ -272,7 +297,10 @@ mod tests {
         let a = sampled("fvrs-5-5-noise", item(1, 2, 50), 4);
         let b = sampled("fvrs-5-5-noise", item(1, 2, 50), 4);
         assert_eq!(a, b);
-        assert_ne!(a.actions, sampled("fvrs-5-5-noise", item(2, 2, 50), 4).actions);
+        assert_ne!(
+            a.actions,
+            sampled("fvrs-5-5-noise", item(2, 2, 50), 4).actions
+        );
     }
 
     #[test]
@@ -294,7 +322,12 @@ mod tests {
         let mut scratch = net.row_scratch();
         let mut probs = vec![0.0; 5];
         for t in 0..b.n_steps() {
-            net.probabilities(&params, &b.inputs[t * 17..(t + 1) * 17], &mut scratch, &mut probs);
+            net.probabilities(
+                &params,
+                &b.inputs[t * 17..(t + 1) * 17],
+                &mut scratch,
+                &mut probs,
+            );
             assert_eq!(b.behaviour_probs[t], probs[b.actions[t] as usize] as f32);
         }
     }

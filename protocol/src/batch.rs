@@ -55,7 +55,11 @@ pub enum BatchError {
     #[error("batch arrays do not add up: {0}")]
     Lengths(String),
     #[error("step {step}: action {action} out of range (n_actions {n_actions})")]
-    ActionOutOfRange { step: usize, action: u32, n_actions: usize },
+    ActionOutOfRange {
+        step: usize,
+        action: u32,
+        n_actions: usize,
+    },
     #[error("step {step}: non-finite {what}")]
     NonFinite { step: usize, what: &'static str },
     #[error("episodes malformed: {0}")]
@@ -64,7 +68,12 @@ pub enum BatchError {
 
 impl SlotBatch {
     /// An empty batch for `meta` with room for `steps` steps.
-    pub fn with_capacity(meta: BatchMeta, input_dim: usize, n_actions: usize, steps: usize) -> Self {
+    pub fn with_capacity(
+        meta: BatchMeta,
+        input_dim: usize,
+        n_actions: usize,
+        steps: usize,
+    ) -> Self {
         Self {
             meta,
             input_dim,
@@ -145,7 +154,9 @@ impl<'a> SlotBatchView<'a> {
         ];
         for (name, len) in lengths {
             if len != n {
-                return Err(BatchError::Lengths(format!("{name} has {len} entries, actions {n}")));
+                return Err(BatchError::Lengths(format!(
+                    "{name} has {len} entries, actions {n}"
+                )));
             }
         }
         if self.inputs.len() != n * self.input_dim {
@@ -168,7 +179,10 @@ impl<'a> SlotBatchView<'a> {
             }
         }
         if let Some(step) = self.rewards.iter().position(|r| !r.is_finite()) {
-            return Err(BatchError::NonFinite { step, what: "reward" });
+            return Err(BatchError::NonFinite {
+                step,
+                what: "reward",
+            });
         }
         if let Some(i) = self.inputs.iter().position(|v| !v.is_finite()) {
             return Err(BatchError::NonFinite {
@@ -187,12 +201,16 @@ impl<'a> SlotBatchView<'a> {
             });
         }
         if self.episode_starts.first() != Some(&0) {
-            return Err(BatchError::Episodes("the first episode must start at step 0".into()));
+            return Err(BatchError::Episodes(
+                "the first episode must start at step 0".into(),
+            ));
         }
         if self.episode_starts.windows(2).any(|w| w[0] >= w[1])
             || self.episode_starts.last().is_some_and(|&s| s as usize >= n)
         {
-            return Err(BatchError::Episodes("episode starts must ascend within the batch".into()));
+            return Err(BatchError::Episodes(
+                "episode starts must ascend within the batch".into(),
+            ));
         }
         for e in 0..self.n_episodes() {
             let range = self.episode(e);
@@ -200,7 +218,9 @@ impl<'a> SlotBatchView<'a> {
             for t in range {
                 let ends = self.terminated[t] != 0 || self.truncated[t] != 0;
                 if self.terminated[t] > 1 || self.truncated[t] > 1 {
-                    return Err(BatchError::Episodes(format!("step {t}: flags must be 0 or 1")));
+                    return Err(BatchError::Episodes(format!(
+                        "step {t}: flags must be 0 or 1"
+                    )));
                 }
                 if ends != (t == last) {
                     return Err(BatchError::Episodes(format!(

@@ -145,7 +145,10 @@ pub mod in_process {
     use super::*;
 
     enum ToLearner {
-        Request { actor_id: u32, reply_to: Sender<WorkReply> },
+        Request {
+            actor_id: u32,
+            reply_to: Sender<WorkReply>,
+        },
         Batch(SlotBatch),
     }
 
@@ -219,9 +222,9 @@ pub mod in_process {
                 Ok(ToLearner::Batch(b)) => Ok(Some(LearnerEvent::Batch(b))),
                 Err(RecvTimeoutError::Timeout) => Ok(None),
                 // The learner holds a sender itself, so this cannot happen; say so if it does.
-                Err(RecvTimeoutError::Disconnected) => {
-                    Err(TransportError::Disconnected("every actor end dropped".into()))
-                }
+                Err(RecvTimeoutError::Disconnected) => Err(TransportError::Disconnected(
+                    "every actor end dropped".into(),
+                )),
             }
         }
 
@@ -236,10 +239,7 @@ pub mod in_process {
     }
 
     impl ActorTransport for InProcessActor {
-        fn request_work(
-            &mut self,
-            timeout: Duration,
-        ) -> Result<Option<WorkReply>, TransportError> {
+        fn request_work(&mut self, timeout: Duration) -> Result<Option<WorkReply>, TransportError> {
             let (reply_to, replies) = channel();
             self.to_learner
                 .send(ToLearner::Request {
@@ -259,7 +259,11 @@ pub mod in_process {
         fn wait_for_work(&mut self, timeout: Duration) -> Result<(), TransportError> {
             // New work comes with new weights here, so a publication is the signal.
             let current = self.published.weights.lock().expect("weights lock");
-            let _ = self.published.changed.wait_timeout(current, timeout).expect("weights lock");
+            let _ = self
+                .published
+                .changed
+                .wait_timeout(current, timeout)
+                .expect("weights lock");
             Ok(())
         }
 
@@ -324,11 +328,24 @@ pub mod in_process {
             let mut learner = InProcessLearner::new();
             let mut actor = learner.connect(3);
             let t = std::thread::spawn(move || {
-                let reply = actor.request_work(Duration::from_secs(10)).unwrap().unwrap();
-                let WorkReply::Work(item) = reply else { panic!("{reply:?}") };
-                let w = actor.weights(item.policy_version, Duration::from_secs(10)).unwrap().unwrap();
+                let reply = actor
+                    .request_work(Duration::from_secs(10))
+                    .unwrap()
+                    .unwrap();
+                let WorkReply::Work(item) = reply else {
+                    panic!("{reply:?}")
+                };
+                let w = actor
+                    .weights(item.policy_version, Duration::from_secs(10))
+                    .unwrap()
+                    .unwrap();
                 let shape = BatchShape {
-                    meta: BatchMeta { actor_id: 3, policy_version: w.policy_version, iteration: item.iteration, slot: item.slot },
+                    meta: BatchMeta {
+                        actor_id: 3,
+                        policy_version: w.policy_version,
+                        iteration: item.iteration,
+                        slot: item.slot,
+                    },
                     input_dim: 1,
                     n_actions: 2,
                     n_steps: 1,
@@ -349,12 +366,24 @@ pub mod in_process {
                 panic!("expected a request")
             };
             assert_eq!(actor_id, 3);
-            let item = WorkItem { iteration: 4, policy_version: 7, slot: 2, copies: 1, steps_per_copy: 1, seed: 1 };
+            let item = WorkItem {
+                iteration: 4,
+                policy_version: 7,
+                slot: 2,
+                copies: 1,
+                steps_per_copy: 1,
+                seed: 1,
+            };
             learner.reply(3, WorkReply::Work(item)).unwrap();
             learner
-                .publish_weights(Weights { policy_version: 7, iteration: 4, params: vec![0.25f32].into() })
+                .publish_weights(Weights {
+                    policy_version: 7,
+                    iteration: 4,
+                    params: vec![0.25f32].into(),
+                })
                 .unwrap();
-            let Some(LearnerEvent::Batch(b)) = learner.next_event(Duration::from_secs(10)).unwrap() else {
+            let Some(LearnerEvent::Batch(b)) = learner.next_event(Duration::from_secs(10)).unwrap()
+            else {
                 panic!("expected a batch")
             };
             t.join().unwrap();

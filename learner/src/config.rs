@@ -1,0 +1,212 @@
+//! The learner's config sections: `[algorithm]` and `[sampling]` (algorithms.md key names).
+
+use serde::{Deserialize, Serialize};
+
+/// Which update the learner runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    #[default]
+    CopsCg,
+    Trpo,
+    TrpoEnt,
+    Tnpg,
+}
+
+impl Algo {
+    pub const ALL: [Algo; 4] = [Algo::CopsCg, Algo::Trpo, Algo::TrpoEnt, Algo::Tnpg];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::CopsCg => "cops-cg",
+            Algo::Trpo => "trpo",
+            Algo::TrpoEnt => "trpo-ent",
+            Algo::Tnpg => "tnpg",
+        }
+    }
+}
+
+impl std::str::FromStr for Algo {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Algo::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = Algo::ALL.iter().map(|a| a.name()).collect();
+                format!("unknown algorithm `{s}`; valid: {}", names.join(", "))
+            })
+    }
+}
+
+/// The learned baseline subtracted from the returns (algorithms.md Section 2).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BaselineKind {
+    #[default]
+    None,
+    Linear,
+    Compatible,
+}
+
+/// Which step scale COPS-CG's backtracking line search applies to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LineSearch {
+    /// Scale the beta step only; theta takes its closed-form update (the thesis).
+    #[default]
+    Beta,
+    /// Scale the theta change and the beta step together.
+    Joint,
+    /// Try eta' = eta / s for both blocks, omega kept (the COPOS code).
+    Eta,
+}
+
+/// How COPS-CG keeps eta from collapsing (algorithms.md Section 3, "eta at its lower bound").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EtaFloor {
+    /// Floor eta at TRPO's full-step eta and re-solve omega.
+    #[default]
+    Trpo,
+    /// Keep the dual's (eta, omega) for theta; cap the beta step's scale at 1 / eta_min.
+    Cap,
+    /// The thesis' literal rule: the dual's bounds only.
+    None,
+}
+
+/// `[algorithm]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlgorithmConfig {
+    pub algo: Algo,
+    /// epsilon: the bound on the mean KL per step (TRPO's delta).
+    pub kl_bound: f64,
+    /// kappa: the bound on the entropy loss per step; `inf` turns it off.
+    pub entropy_loss_bound: f64,
+    pub cg_iters: usize,
+    /// lambda, added to the Fisher matrix; shared by COPS, TRPO and TNPG.
+    pub cg_damping: f64,
+    pub line_search: LineSearch,
+    pub eta_floor: EtaFloor,
+    pub line_search_ratio: f64,
+    pub line_search_max_tries: usize,
+    pub baseline: BaselineKind,
+    /// L2 weight of the compatible baseline's fit.
+    pub baseline_l2: f64,
+    pub center_adv: bool,
+    /// TRPO with augmented entropy: the entropy bonus weight.
+    pub entcoeff: f64,
+    /// TRPO+entropy: add the entropy to the reward (thesis eq. 3.19) instead of the objective.
+    pub entropy_in_reward: bool,
+    /// TNPG: keep a step that violates the KL bound or fails to improve.
+    pub accept_violation: bool,
+}
+
+impl Default for AlgorithmConfig {
+    fn default() -> Self {
+        Self {
+            algo: Algo::CopsCg,
+            kl_bound: 0.01,
+            entropy_loss_bound: 0.005,
+            cg_iters: 10,
+            cg_damping: 1e-5,
+            line_search: LineSearch::Beta,
+            eta_floor: EtaFloor::Trpo,
+            line_search_ratio: 0.8,
+            line_search_max_tries: 15,
+            baseline: BaselineKind::None,
+            baseline_l2: 1e-3,
+            center_adv: true,
+            entcoeff: 0.01,
+            entropy_in_reward: false,
+            accept_violation: false,
+        }
+    }
+}
+
+/// `[sampling]`: how an iteration's batch is cut into slots (architecture.md Section 4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SamplingConfig {
+    pub steps_per_iteration: usize,
+    pub slots: usize,
+    pub envs_per_slot: usize,
+    /// Keep whole episodes in slot order until `steps_per_iteration` is reached.
+    pub truncate_to_steps: bool,
+}
+
+impl Default for SamplingConfig {
+    fn default() -> Self {
+        Self {
+            steps_per_iteration: 5000,
+            slots: 8,
+            envs_per_slot: 2,
+            truncate_to_steps: true,
+        }
+    }
+}
+
+impl SamplingConfig {
+    /// Each copy's step quota: `ceil(steps_per_iteration / (slots * envs_per_slot))`.
+    pub fn steps_per_copy(&self) -> usize {
+        self.steps_per_iteration
+            .div_ceil(self.slots * self.envs_per_slot)
+            .max(1)
+    }
+}
+
+/// Why a config value is unusable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("config key `{key}`: {expected}")]
+pub struct ConfigError {
+    pub key: &'static str,
+    pub expected: &'static str,
+}
+
+impl AlgorithmConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let fail = |key, expected| Err(ConfigError { key, expected });
+        if !(self.kl_bound.is_finite() && self.kl_bound > 0.0) {
+            return fail("algorithm.kl_bound", "a finite positive number");
+        }
+        if !(self.entropy_loss_bound > 0.0) {
+            return fail("algorithm.entropy_loss_bound", "a positive number or inf");
+        }
+        if self.cg_iters == 0 {
+            return fail("algorithm.cg_iters", "at least 1");
+        }
+        if !(self.cg_damping.is_finite() && self.cg_damping >= 0.0) {
+            return fail("algorithm.cg_damping", "a finite number >= 0");
+        }
+        if !(self.line_search_ratio > 0.0 && self.line_search_ratio < 1.0) {
+            return fail("algorithm.line_search_ratio", "a number in (0, 1)");
+        }
+        if self.line_search_max_tries == 0 {
+            return fail("algorithm.line_search_max_tries", "at least 1");
+        }
+        if !(self.entcoeff.is_finite() && self.entcoeff >= 0.0) {
+            return fail("algorithm.entcoeff", "a finite number >= 0");
+        }
+        if !(self.baseline_l2.is_finite() && self.baseline_l2 >= 0.0) {
+            return fail("algorithm.baseline_l2", "a finite number >= 0");
+        }
+        Ok(())
+    }
+}
+
+impl SamplingConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let fail = |key, expected| Err(ConfigError { key, expected });
+        if self.steps_per_iteration == 0 {
+            return fail("sampling.steps_per_iteration", "at least 1");
+        }
+        if self.slots == 0 || self.slots > u32::MAX as usize {
+            return fail("sampling.slots", "at least 1");
+        }
+        if self.envs_per_slot == 0 || self.envs_per_slot > 4096 {
+            return fail("sampling.envs_per_slot", "an integer in 1..=4096");
+        }
+        Ok(())
+    }
+}

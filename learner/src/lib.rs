@@ -1,9 +1,26 @@
-//! The learner: COPS and the algorithms it is compared with, as pure functions of a batch.
+//! The learner: COPS and the algorithms it is compared with, as pure functions of a batch,
+//! and the shell that feeds them.
 //!
-//! * [`natural`]: policy gradient, Fisher-vector product, conjugate gradient, step evaluation.
+//! * [`driver::Learner`]: `step(slot batches) -> metrics row`, the iteration driver.
+//! * [`cops_cg`], [`trpo`]: the updates (TRPO, TRPO+entropy and TNPG share one file).
+//! * [`natural`]: policy gradient, Fisher-vector product, conjugate gradient, evaluation.
 //! * [`dual`]: the COPS dual over (eta, omega) with its analytic gradient and Hessian.
+//! * [`batch`], [`baseline`]: returns, the three baselines, advantage centring.
+//! * [`metrics`]: the metrics row and `metrics.csv`.
+//! * [`service`]: handing out slots and collecting batches over a transport.
 //! * [`config`]: the `[algorithm]` and `[sampling]` config sections.
 
+pub mod baseline;
+pub mod batch;
 pub mod config;
+pub mod cops_cg;
+pub mod driver;
 pub mod dual;
+pub mod metrics;
 pub mod natural;
+pub mod service;
+pub mod trpo;
+pub mod update;
+
+pub use config::{Algo, AlgorithmConfig, SamplingConfig};
+pub use driver::Learner;

@@ -1,0 +1,258 @@
+//! Baselines subtracted from the Monte-Carlo returns (algorithms.md Section 2).
+//!
+//! * `none`: the returns themselves (the centring still acts as a constant baseline).
+//! * `linear`: rllab's LinearFeatureBaseline, ridge regression on
+//!   `[clip(x), clip(x)^2, t/100, (t/100)^2, (t/100)^3, 1]`, fitted on the previous
+//!   iteration's batch (zero before the first fit).
+//! * `compatible`: the action-independent part of the compatible approximation,
+//!   `V_v(x) = p(x) . (J(x) v)`, with v fitted on the current batch by Adam (batch 32,
+//!   lr 1e-3, 4710 steps, L2 `baseline_l2`), warm-started from the previous v.
+
+use faer::linalg::solvers::Solve;
+use faer::{Mat, Side};
+use protocol::{Draw, Network, StreamRng};
+
+use crate::batch::IterationBatch;
+use crate::config::BaselineKind;
+
+/// A baseline and what it carries from one iteration to the next.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Baseline {
+    None,
+    Linear { coefficients: Option<Vec<f64>> },
+    Compatible { v: Vec<f64> },
+}
+
+/// Adam settings of the compatible fit (thesis Appendix B).
+pub const ADAM_BATCH: usize = 32;
+pub const ADAM_LEARNING_RATE: f64 = 1e-3;
+pub const ADAM_STEPS: usize = 4710;
+const ADAM_BETA1: f64 = 0.9;
+const ADAM_BETA2: f64 = 0.999;
+const ADAM_EPSILON: f64 = 1e-8;
+
+impl Baseline {
+    pub fn new(kind: BaselineKind, n_params: usize) -> Self {
+        match kind {
+            BaselineKind::None => Self::None,
+            BaselineKind::Linear => Self::Linear { coefficients: None },
+            BaselineKind::Compatible => Self::Compatible {
+                v: vec![0.0; n_params],
+            },
+        }
+    }
+
+    /// The baseline value of every step of `batch`, and the fit for the next iteration.
+    /// `returns` are the Monte-Carlo returns; `rng` orders the compatible fit's minibatches.
+    pub fn values(
+        &mut self,
+        batch: &IterationBatch,
+        returns: &[f64],
+        net: &Network,
+        params: &[f64],
+        l2: f64,
+        rng: &mut StreamRng,
+    ) -> Vec<f64> {
+        match self {
+            Self::None => vec![0.0; batch.len()],
+            Self::Linear { coefficients } => {
+                let features = linear_features(batch);
+                let k = features.ncols();
+                let values = match coefficients {
+                    None => vec![0.0; batch.len()],
+                    Some(c) => (0..batch.len())
+                        .map(|i| (0..k).map(|j| features[(i, j)] * c[j]).sum())
+                        .collect(),
+                };
+                *coefficients = fit_ridge(&features, returns).or(coefficients.take());
+                values
+            }
+            Self::Compatible { v } => {
+                fit_compatible(v, batch, returns, net, params, l2, rng);
+                let mut fwd = net.forward(params, &batch.inputs);
+                let a = net.n_actions();
+                let mut u = vec![0.0; batch.len() * a];
+                fwd.jvp(v, &mut u);
+                fwd.probs()
+                    .chunks_exact(a)
+                    .zip(u.chunks_exact(a))
+                    .map(|(p, u)| p.iter().zip(u).map(|(p, u)| p * u).sum())
+                    .collect()
+            }
+        }
+    }
+}
+
+/// rllab's features, one row per step.
+fn linear_features(batch: &IterationBatch) -> Mat<f64> {
+    let d = batch.input_dim;
+    let t = batch.step_in_episode();
+    Mat::from_fn(batch.len(), 2 * d + 4, |i, j| {
+        if j < 2 * d {
+            let x = f64::from(batch.inputs[i * d + j % d]).clamp(-10.0, 10.0);
+            if j < d { x } else { x * x }
+        } else {
+            let s = t[i] as f64 / 100.0;
+            [s, s * s, s * s * s, 1.0][j - 2 * d]
+        }
+    })
+}
+
+/// `(F^T F + reg I) c = F^T y`, the ridge multiplied by 10 (up to 5 tries) while the
+/// solution is not finite.
+fn fit_ridge(features: &Mat<f64>, targets: &[f64]) -> Option<Vec<f64>> {
+    let k = features.ncols();
+    let gram = features.transpose() * features;
+    let y = Mat::from_fn(targets.len(), 1, |i, _| targets[i]);
+    let rhs = features.transpose() * &y;
+    let mut reg = 1e-5;
+    for _ in 0..5 {
+        let mut a = gram.clone();
+        for j in 0..k {
+            a[(j, j)] += reg;
+        }
+        if let Ok(llt) = a.llt(Side::Lower) {
+            let c = llt.solve(&rhs);
+            let c: Vec<f64> = (0..k).map(|j| c[(j, 0)]).collect();
+            if c.iter().all(|v| v.is_finite()) {
+                return Some(c);
+            }
+        }
+        reg *= 10.0;
+    }
+    None
+}
+
+/// Adam on `mean_i (p_i . J_i v - Qhat_i)^2 + l2 |v|^2` over minibatches of the batch.
+fn fit_compatible(
+    v: &mut [f64],
+    batch: &IterationBatch,
+    returns: &[f64],
+    net: &Network,
+    params: &[f64],
+    l2: f64,
+    rng: &mut StreamRng,
+) {
+    let (d, a, p) = (batch.input_dim, net.n_actions(), v.len());
+    let mut m = vec![0.0; p];
+    let mut s = vec![0.0; p];
+    let mut inputs = vec![0.0f32; ADAM_BATCH * d];
+    let mut targets = vec![0.0; ADAM_BATCH];
+    let mut u = vec![0.0; ADAM_BATCH * a];
+    let mut cot = vec![0.0; ADAM_BATCH * a];
+    for step in 1..=ADAM_STEPS {
+        for b in 0..ADAM_BATCH {
+            let i = rng.below(batch.len() as u32) as usize;
+            inputs[b * d..(b + 1) * d].copy_from_slice(&batch.inputs[i * d..(i + 1) * d]);
+            targets[b] = returns[i];
+        }
+        let mut fwd = net.forward(params, &inputs);
+        fwd.jvp(v, &mut u);
+        for b in 0..ADAM_BATCH {
+            let pb = &fwd.probs()[b * a..(b + 1) * a];
+            let value: f64 = pb
+                .iter()
+                .zip(&u[b * a..(b + 1) * a])
+                .map(|(p, u)| p * u)
+                .sum();
+            let residual = 2.0 * (value - targets[b]) / ADAM_BATCH as f64;
+            for k in 0..a {
+                cot[b * a + k] = residual * pb[k];
+            }
+        }
+        let grad = fwd.vjp(&cot);
+        let (c1, c2) = (
+            1.0 - ADAM_BETA1.powi(step as i32),
+            1.0 - ADAM_BETA2.powi(step as i32),
+        );
+        for j in 0..p {
+            let g = grad[j] + 2.0 * l2 * v[j];
+            m[j] = ADAM_BETA1 * m[j] + (1.0 - ADAM_BETA1) * g;
+            s[j] = ADAM_BETA2 * s[j] + (1.0 - ADAM_BETA2) * g * g;
+            v[j] -= ADAM_LEARNING_RATE * (m[j] / c1) / ((s[j] / c2).sqrt() + ADAM_EPSILON);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::{BatchMeta, NetworkConfig, SlotBatch, stream_rng};
+
+    #[test]
+    fn the_linear_baseline_lags_one_iteration_and_then_fits_a_linear_target() {
+        // One state feature x in {-1, 1}; returns 3 + 2x: exactly linear in the features.
+        let n = 200;
+        let inputs: Vec<f32> = (0..n)
+            .map(|i| if i % 3 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        let slot = SlotBatch {
+            meta: BatchMeta::default(),
+            input_dim: 1,
+            n_actions: 2,
+            inputs: inputs.clone(),
+            actions: vec![0; n],
+            rewards: vec![0.0; n],
+            terminated: (0..n).map(|i| u8::from(i == n - 1)).collect(),
+            truncated: vec![0; n],
+            behaviour_probs: vec![0.5; n],
+            episode_starts: vec![0],
+        };
+        let batch = IterationBatch::assemble(&[slot.view()], None);
+        let returns: Vec<f64> = inputs.iter().map(|&x| 3.0 + 2.0 * f64::from(x)).collect();
+        let net = Network::new(&NetworkConfig::default(), 1, 2).unwrap();
+        let params = net.init(&mut stream_rng(1, &[]));
+        let mut b = Baseline::new(BaselineKind::Linear, net.n_params());
+        let mut rng = stream_rng(2, &[]);
+        let first = b.values(&batch, &returns, &net, &params, 0.0, &mut rng);
+        assert!(
+            first.iter().all(|&v| v == 0.0),
+            "no fit before the first batch"
+        );
+        let second = b.values(&batch, &returns, &net, &params, 0.0, &mut rng);
+        for (v, r) in second.iter().zip(&returns) {
+            assert!((v - r).abs() < 1e-3, "{v} vs {r}");
+        }
+    }
+
+    #[test]
+    fn the_compatible_baseline_reduces_the_squared_error_of_the_returns() {
+        let net = Network::new(&NetworkConfig::default(), 3, 2).unwrap();
+        let params = net.init(&mut stream_rng(3, &[]));
+        let n = 64;
+        let mut rng = stream_rng(4, &[]);
+        let inputs: Vec<f32> = (0..n * 3)
+            .map(|_| [-1.0, 1.0][rng.below(2) as usize])
+            .collect();
+        let slot = SlotBatch {
+            meta: BatchMeta::default(),
+            input_dim: 3,
+            n_actions: 2,
+            inputs: inputs.clone(),
+            actions: vec![0; n],
+            rewards: vec![0.0; n],
+            terminated: (0..n).map(|i| u8::from(i == n - 1)).collect(),
+            truncated: vec![0; n],
+            behaviour_probs: vec![0.5; n],
+            episode_starts: vec![0],
+        };
+        let batch = IterationBatch::assemble(&[slot.view()], None);
+        let returns: Vec<f64> = (0..n).map(|i| f64::from(inputs[i * 3]) * 0.5).collect();
+        let mut b = Baseline::new(BaselineKind::Compatible, net.n_params());
+        let values = b.values(
+            &batch,
+            &returns,
+            &net,
+            &params,
+            1e-3,
+            &mut stream_rng(5, &[]),
+        );
+        let error: f64 = values
+            .iter()
+            .zip(&returns)
+            .map(|(v, r)| (v - r) * (v - r))
+            .sum();
+        let baseline_error: f64 = returns.iter().map(|r| r * r).sum();
+        assert!(error < 0.5 * baseline_error, "{error} vs {baseline_error}");
+    }
+}

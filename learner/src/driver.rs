@@ -1,0 +1,233 @@
+//! The iteration driver: `Learner::step` turns an iteration's slot batches into an update
+//! and its metrics row. Pure: no processes, no transport (those live in the shell around it).
+
+use protocol::{EnvSpec, Network, NetworkConfig, SlotBatchView, stream_rng};
+
+use crate::baseline::Baseline;
+use crate::batch::{IterationBatch, center};
+use crate::config::{Algo, AlgorithmConfig, SamplingConfig};
+use crate::metrics::TrainMetrics;
+use crate::natural::entropy;
+use crate::update::UpdateInput;
+use crate::{cops_cg, trpo};
+
+/// Stream purposes below the run seed.
+const INIT_STREAM: u64 = 0;
+const BASELINE_STREAM: u64 = 1;
+
+/// Why a learner cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LearnerError {
+    #[error(transparent)]
+    Network(#[from] protocol::network::NetworkError),
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+}
+
+/// Everything the learner carries from one iteration to the next.
+pub struct Learner {
+    spec: EnvSpec,
+    network: Network,
+    config: AlgorithmConfig,
+    sampling: SamplingConfig,
+    seed: u64,
+    /// Theta, kept at f32-representable values: the policy the actors sample is exactly
+    /// the policy the learner differentiates.
+    params: Vec<f64>,
+    /// The next iteration to run.
+    iteration: u64,
+    policy_version: u64,
+    env_steps: u64,
+    baseline: Baseline,
+    dual_warm: (f64, f64),
+    non_finite_updates: u64,
+}
+
+/// Rounds to the f32 grid the weights message carries.
+fn to_f32_grid(params: &mut [f64]) {
+    for p in params {
+        *p = f64::from(*p as f32);
+    }
+}
+
+impl Learner {
+    pub fn new(
+        spec: EnvSpec,
+        network: &NetworkConfig,
+        config: AlgorithmConfig,
+        sampling: SamplingConfig,
+        seed: u64,
+    ) -> Result<Self, LearnerError> {
+        config.validate()?;
+        sampling.validate()?;
+        let network = Network::new(network, spec.input_dim, spec.n_actions)?;
+        let mut params = network.init(&mut stream_rng(seed, &[INIT_STREAM]));
+        to_f32_grid(&mut params);
+        let baseline = Baseline::new(config.baseline, network.n_params());
+        Ok(Self {
+            spec,
+            network,
+            config,
+            sampling,
+            seed,
+            params,
+            iteration: 0,
+            policy_version: 0,
+            env_steps: 0,
+            baseline,
+            dual_warm: (1.0, 0.0),
+            non_finite_updates: 0,
+        })
+    }
+
+    pub fn network(&self) -> &Network {
+        &self.network
+    }
+
+    pub fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    pub fn sampling(&self) -> &SamplingConfig {
+        &self.sampling
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// The next iteration to sample.
+    pub fn iteration(&self) -> u64 {
+        self.iteration
+    }
+
+    /// The version of the current parameters (bumped by every accepted update).
+    pub fn policy_version(&self) -> u64 {
+        self.policy_version
+    }
+
+    pub fn params(&self) -> &[f64] {
+        &self.params
+    }
+
+    /// The current parameters as the weights message carries them.
+    pub fn params_f32(&self) -> Vec<f32> {
+        self.params.iter().map(|&p| p as f32).collect()
+    }
+
+    /// Checks a batch's recorded behaviour probabilities against the current policy
+    /// (relative 1e-4): catches an actor that sampled with the wrong weights.
+    pub fn check_behaviour(&self, batch: &SlotBatchView<'_>) -> Result<(), String> {
+        let fwd = self.network.forward(&self.params, batch.inputs);
+        let a = self.network.n_actions();
+        for (t, (&action, &recorded)) in batch.actions.iter().zip(batch.behaviour_probs).enumerate()
+        {
+            let ours = fwd.probs()[t * a + action as usize];
+            if (f64::from(recorded) - ours).abs() > 1e-4 * ours {
+                return Err(format!(
+                    "step {t}: behaviour probability {recorded} differs from the policy's {ours}"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Runs one iteration's update on `slots` (in slot order) and returns its metrics.
+    pub fn step(&mut self, slots: &[SlotBatchView<'_>]) -> TrainMetrics {
+        let iteration = self.iteration;
+        self.env_steps += slots.iter().map(|s| s.n_steps() as u64).sum::<u64>();
+        let truncate = self
+            .sampling
+            .truncate_to_steps
+            .then_some(self.sampling.steps_per_iteration);
+        let batch = IterationBatch::assemble(slots, truncate);
+        let rollout = batch.rollout_stats(self.spec.discount);
+        let a = self.network.n_actions();
+        let mut forward = self.network.forward(&self.params, &batch.inputs);
+        let probs_old = forward.probs().to_vec();
+        let entropies: Vec<f64> = probs_old.chunks_exact(a).map(entropy).collect();
+        let entropy_old = entropies.iter().sum::<f64>() / entropies.len() as f64;
+
+        // Returns (with the entropy bonus in the reward when asked), baseline, centring.
+        let mut rewards = batch.rewards.clone();
+        if self.config.algo == Algo::TrpoEnt && self.config.entropy_in_reward {
+            for (r, h) in rewards.iter_mut().zip(&entropies) {
+                *r += self.config.entcoeff * h;
+            }
+        }
+        let returns = batch.discounted_returns(&rewards, self.spec.discount);
+        let mut baseline_rng = stream_rng(self.seed, &[BASELINE_STREAM, iteration]);
+        let values = self.baseline.values(
+            &batch,
+            &returns,
+            &self.network,
+            &self.params,
+            self.config.baseline_l2,
+            &mut baseline_rng,
+        );
+        let mut advantages: Vec<f64> = returns.iter().zip(&values).map(|(q, b)| q - b).collect();
+        if self.config.center_adv {
+            center(&mut advantages);
+        }
+
+        let mut input = UpdateInput {
+            net: &self.network,
+            params: &self.params,
+            inputs: &batch.inputs,
+            actions: &batch.actions,
+            advantages: &advantages,
+            forward: &mut forward,
+            probs_old: &probs_old,
+        };
+        let outcome = match self.config.algo {
+            Algo::CopsCg => {
+                let (outcome, warm) =
+                    cops_cg::step(&mut input, &self.config, &entropies, self.dual_warm);
+                if warm.0.is_finite() && warm.1.is_finite() {
+                    self.dual_warm = warm;
+                }
+                outcome
+            }
+            Algo::Trpo | Algo::TrpoEnt | Algo::Tnpg => {
+                trpo::step(&mut input, &self.config, entropy_old)
+            }
+        };
+        drop(forward);
+        if outcome.non_finite {
+            self.non_finite_updates += 1;
+        }
+        let mut accepted = false;
+        if let Some(mut params) = outcome.params.clone() {
+            to_f32_grid(&mut params);
+            if params.iter().all(|p| p.is_finite()) {
+                self.params = params;
+                accepted = true;
+            } else {
+                self.non_finite_updates += 1;
+            }
+        }
+        if accepted {
+            self.policy_version += 1;
+        }
+        self.iteration += 1;
+        TrainMetrics {
+            iteration,
+            env_steps: self.env_steps,
+            return_mean: rollout.return_mean,
+            disc_return_mean: rollout.disc_return_mean,
+            ep_len_mean: rollout.ep_len_mean,
+            episodes: rollout.episodes as u64,
+            entropy: entropy_old,
+            kl: outcome.kl,
+            kl_dual: outcome.kl_dual,
+            entropy_drop: entropy_old - outcome.entropy_new,
+            eta: outcome.eta,
+            omega: outcome.omega,
+            step_scale: outcome.step_scale,
+            line_search_ok: outcome.line_search_ok,
+            eta_floored: outcome.eta_floored,
+            cg_residual: outcome.cg_residual,
+            non_finite_updates: self.non_finite_updates,
+        }
+    }
+}

@@ -1,0 +1,150 @@
+//! The metrics row written every iteration, and `metrics.csv` (algorithms.md Section 7).
+//!
+//! Deterministic columns are bit-identical for a seed whatever the number of actors;
+//! diagnostic columns (timings, fault counters) are not. Floats are written in Rust's
+//! shortest round-trip form, so two runs can be compared as text.
+
+use std::fs::{File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+/// The deterministic part of a row.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TrainMetrics {
+    pub iteration: u64,
+    pub env_steps: u64,
+    pub return_mean: f64,
+    pub disc_return_mean: f64,
+    pub ep_len_mean: f64,
+    pub episodes: u64,
+    pub entropy: f64,
+    pub kl: f64,
+    pub kl_dual: f64,
+    pub entropy_drop: f64,
+    pub eta: f64,
+    pub omega: f64,
+    pub step_scale: f64,
+    pub line_search_ok: bool,
+    pub eta_floored: bool,
+    pub cg_residual: f64,
+    /// Updates rejected so far because something in them was not finite.
+    pub non_finite_updates: u64,
+}
+
+/// The machine-dependent part of a row.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Diagnostics {
+    pub wall_s: f64,
+    pub sample_s: f64,
+    pub update_s: f64,
+    pub steps_per_s: f64,
+    pub actor_restarts: u64,
+    pub rejected_batches: u64,
+    pub slot_retries: u64,
+}
+
+/// The deterministic columns, in order.
+pub const DETERMINISTIC_COLUMNS: [&str; 17] = [
+    "iteration",
+    "env_steps",
+    "rollout/return_mean",
+    "rollout/disc_return_mean",
+    "rollout/ep_len_mean",
+    "rollout/episodes",
+    "policy/entropy",
+    "train/kl",
+    "train/kl_dual",
+    "train/entropy_drop",
+    "train/eta",
+    "train/omega",
+    "train/step_scale",
+    "train/line_search_ok",
+    "train/eta_floored",
+    "train/cg_residual",
+    "train/non_finite_updates",
+];
+
+/// The diagnostic columns, in order, after the deterministic ones.
+pub const DIAGNOSTIC_COLUMNS: [&str; 7] = [
+    "wall_s",
+    "time/sample_s",
+    "time/update_s",
+    "time/sps",
+    "actors/restarts",
+    "actors/rejected_batches",
+    "actors/slot_retries",
+];
+
+impl TrainMetrics {
+    pub fn values(&self) -> Vec<String> {
+        let b = |v: bool| u8::from(v).to_string();
+        vec![
+            self.iteration.to_string(),
+            self.env_steps.to_string(),
+            self.return_mean.to_string(),
+            self.disc_return_mean.to_string(),
+            self.ep_len_mean.to_string(),
+            self.episodes.to_string(),
+            self.entropy.to_string(),
+            self.kl.to_string(),
+            self.kl_dual.to_string(),
+            self.entropy_drop.to_string(),
+            self.eta.to_string(),
+            self.omega.to_string(),
+            self.step_scale.to_string(),
+            b(self.line_search_ok),
+            b(self.eta_floored),
+            self.cg_residual.to_string(),
+            self.non_finite_updates.to_string(),
+        ]
+    }
+}
+
+impl Diagnostics {
+    pub fn values(&self) -> Vec<String> {
+        vec![
+            format!("{:.4}", self.wall_s),
+            format!("{:.4}", self.sample_s),
+            format!("{:.4}", self.update_s),
+            format!("{:.1}", self.steps_per_s),
+            self.actor_restarts.to_string(),
+            self.rejected_batches.to_string(),
+            self.slot_retries.to_string(),
+        ]
+    }
+}
+
+/// Appends rows to `metrics.csv`, writing the header when the file is new.
+pub struct MetricsWriter {
+    out: BufWriter<File>,
+}
+
+impl MetricsWriter {
+    pub fn open(path: &Path) -> std::io::Result<Self> {
+        let fresh = !path.exists() || std::fs::metadata(path)?.len() == 0;
+        let file = OpenOptions::new().create(true).append(true).open(path)?;
+        let mut out = BufWriter::new(file);
+        if fresh {
+            let header: Vec<&str> = DETERMINISTIC_COLUMNS
+                .iter()
+                .chain(DIAGNOSTIC_COLUMNS.iter())
+                .copied()
+                .collect();
+            writeln!(out, "{}", header.join(","))?;
+            out.flush()?;
+        }
+        Ok(Self { out })
+    }
+
+    /// Writes one row and flushes it, so that a crash loses at most the current iteration.
+    pub fn write(
+        &mut self,
+        train: &TrainMetrics,
+        diagnostics: &Diagnostics,
+    ) -> std::io::Result<()> {
+        let mut row = train.values();
+        row.extend(diagnostics.values());
+        writeln!(self.out, "{}", row.join(","))?;
+        self.out.flush()
+    }
+}

@@ -1,0 +1,143 @@
+//! The learner's side of the work exchange: hand out an iteration's slots, collect and check
+//! the batches, re-queue what fails (architecture.md Sections 3-5). Generic over the
+//! transport, so the in-process mode and the multi-process mode run the same code.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use protocol::transport::{
+    LearnerEvent, LearnerTransport, ReceivedBatch, TransportError, Weights, WorkItem, WorkReply,
+};
+
+use crate::driver::Learner;
+
+/// Counters the shell reports as diagnostics.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ServiceCounters {
+    pub rejected_batches: u64,
+    pub slot_retries: u64,
+}
+
+/// Work requests held until there is work, across iterations.
+#[derive(Debug, Default)]
+pub struct WorkQueue {
+    waiting: VecDeque<u32>,
+    pub counters: ServiceCounters,
+}
+
+/// What went wrong while collecting an iteration.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+}
+
+impl WorkQueue {
+    /// Publishes the current weights, hands out every slot of the learner's next iteration,
+    /// and returns the checked batches in slot order.
+    pub fn collect_iteration<T: LearnerTransport>(
+        &mut self,
+        transport: &mut T,
+        learner: &Learner,
+        poll: Duration,
+    ) -> Result<Vec<T::Batch>, ServiceError> {
+        let sampling = learner.sampling().clone();
+        let iteration = learner.iteration();
+        let policy_version = learner.policy_version();
+        transport.publish_weights(Weights {
+            policy_version,
+            iteration,
+            params: learner.params_f32().into(),
+        })?;
+        let item = |slot: u32| WorkItem {
+            iteration,
+            policy_version,
+            slot,
+            copies: sampling.envs_per_slot as u32,
+            steps_per_copy: sampling.steps_per_copy() as u32,
+            seed: learner.seed(),
+        };
+        let slots = sampling.slots;
+        let mut queue: VecDeque<u32> = (0..slots as u32).collect();
+        let mut received: Vec<Option<T::Batch>> = (0..slots).map(|_| None).collect();
+        let mut outstanding = slots;
+        while outstanding > 0 {
+            while let (Some(_), Some(_)) = (queue.front(), self.waiting.front()) {
+                let (slot, actor) = (
+                    queue.pop_front().unwrap(),
+                    self.waiting.pop_front().unwrap(),
+                );
+                transport.reply(actor, WorkReply::Work(item(slot)))?;
+            }
+            match transport.next_event(poll)? {
+                None => {}
+                Some(LearnerEvent::WorkRequested { actor_id }) => self.waiting.push_back(actor_id),
+                Some(LearnerEvent::Batch(batch)) => {
+                    let view = batch.view();
+                    let meta = view.meta;
+                    let slot = meta.slot as usize;
+                    let current = meta.iteration == iteration && slot < slots;
+                    if !current || received[slot].is_some() {
+                        // A late duplicate or a batch of another iteration: not counted.
+                        continue;
+                    }
+                    let verdict = if meta.policy_version != policy_version {
+                        Err(format!("stale policy version {}", meta.policy_version))
+                    } else if view.input_dim != learner.network().input_dim()
+                        || view.n_actions != learner.network().n_actions()
+                    {
+                        Err("input size or action count differ from the spec".into())
+                    } else {
+                        view.validate()
+                            .map_err(|e| e.to_string())
+                            .and_then(|()| learner.check_behaviour(&view))
+                    };
+                    match verdict {
+                        Ok(()) => {
+                            received[slot] = Some(batch);
+                            outstanding -= 1;
+                        }
+                        Err(why) => {
+                            tracing::warn!(
+                                "rejected batch from actor {} for iteration {iteration} slot {slot}: {why}",
+                                meta.actor_id
+                            );
+                            self.counters.rejected_batches += 1;
+                            self.counters.slot_retries += 1;
+                            queue.push_back(meta.slot);
+                        }
+                    }
+                }
+            }
+        }
+        Ok(received
+            .into_iter()
+            .map(|b| b.expect("every slot received"))
+            .collect())
+    }
+
+    /// Tells `actors` actors to stop: the waiting ones now, the others when they next ask
+    /// (giving up after `patience`).
+    pub fn shutdown<T: LearnerTransport>(
+        &mut self,
+        transport: &mut T,
+        actors: usize,
+        patience: Duration,
+    ) -> Result<(), ServiceError> {
+        let mut told = 0;
+        let deadline = std::time::Instant::now() + patience;
+        while told < actors && std::time::Instant::now() < deadline {
+            if let Some(actor) = self.waiting.pop_front() {
+                transport.reply(actor, WorkReply::Shutdown)?;
+                told += 1;
+                continue;
+            }
+            if let Some(LearnerEvent::WorkRequested { actor_id }) =
+                transport.next_event(Duration::from_millis(100))?
+            {
+                self.waiting.push_back(actor_id);
+            }
+        }
+        Ok(())
+    }
+}

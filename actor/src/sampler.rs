@@ -147,6 +147,13 @@ impl<E: Env + Clone> SlotSampler<E> {
                 actions[c] = sample_action(&probs, &mut policy_rngs[c]);
                 picked[c] = probs[actions[c]] as f32;
             }
+            // A copy whose quota this step reaches finishes the episode it is in: told before
+            // the step, so that an episode ending on this very step is its last.
+            for c in 0..copies {
+                if envs.is_active(c) && self.staging[c].steps() + 1 >= quota {
+                    envs.finish_after_episode(c);
+                }
+            }
             envs.step(&actions, &mut outcomes);
             for c in 0..copies {
                 let out = outcomes[c];
@@ -160,14 +167,8 @@ impl<E: Env + Clone> SlotSampler<E> {
                 s.terminated.push(u8::from(out.step.terminated));
                 s.truncated.push(u8::from(out.step.truncated));
                 s.behaviour_probs.push(picked[c]);
-                if out.episode_length.is_some() {
-                    if s.steps() >= quota {
-                        envs.finish_after_episode(c);
-                    } else {
-                        s.episode_starts.push(s.steps() as u32);
-                    }
-                } else if s.steps() >= quota {
-                    envs.finish_after_episode(c);
+                if out.episode_length.is_some() && envs.is_active(c) {
+                    s.episode_starts.push(s.steps() as u32);
                 }
             }
         }
@@ -343,6 +344,76 @@ mod tests {
         assert_eq!(counts[1], 0);
         for (c, p) in counts.iter().zip(probs) {
             assert!((f64::from(*c) / 40_000.0 - p).abs() < 0.01);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests_support {
+    use super::*;
+    use crate::registry::{EnvConfig, make_env};
+    use protocol::transport::in_process::InProcessLearner;
+    use protocol::transport::{ActorTransport, LearnerEvent, LearnerTransport};
+    use protocol::{NetworkConfig, SlotBatch};
+
+    /// Samples slot 0 of iteration 1 with the initial weights of `seed` times `scale`.
+    pub fn sampled_scaled(id: &str, copies: u32, steps: u32, seed: u64, scale: f64) -> SlotBatch {
+        let env = make_env(&EnvConfig::new(id)).unwrap();
+        let spec = env.spec().clone();
+        let net = Network::new(&NetworkConfig::default(), spec.input_dim, spec.n_actions).unwrap();
+        let params: Vec<f32> = net
+            .init(&mut stream_rng(seed, &[]))
+            .iter()
+            .map(|&p| (p * scale) as f32)
+            .collect();
+        let mut sampler = SlotSampler::new(env, net);
+        sampler.set_weights(&Weights {
+            policy_version: 1,
+            iteration: 1,
+            params: params.into(),
+        });
+        let item = WorkItem {
+            iteration: 1,
+            policy_version: 1,
+            slot: 0,
+            copies,
+            steps_per_copy: steps,
+            seed,
+        };
+        sampler.sample(&item, 0);
+        let mut learner = InProcessLearner::new();
+        let mut actor = learner.connect(0);
+        actor
+            .send_batch_with(sampler.shape(), &mut |out| sampler.write(out))
+            .unwrap();
+        match learner
+            .next_event(std::time::Duration::from_secs(1))
+            .unwrap()
+        {
+            Some(LearnerEvent::Batch(b)) => b,
+            _ => panic!("no batch"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod more_tests {
+    use super::tests_support::*;
+
+    #[test]
+    fn slots_are_well_formed_for_many_policies_and_environments() {
+        for id in [
+            "fvrs-5-5-full",
+            "fvrs-5-5-noise",
+            "pocman",
+            "rocksample-5-5",
+        ] {
+            for seed in 0..6 {
+                let b = sampled_scaled(id, 3, 40, seed, 1.0 + seed as f64);
+                b.view()
+                    .validate()
+                    .unwrap_or_else(|e| panic!("{id} seed {seed}: {e}"));
+            }
         }
     }
 }

@@ -25,14 +25,38 @@ pub struct WorkQueue {
     pub counters: ServiceCounters,
 }
 
+/// A slot whose batches failed on this many distinct actors aborts the run: its seed is
+/// fixed, so a simulator bug repeats everywhere.
+pub const SLOT_FAILURE_ACTORS: usize = 3;
+/// With fewer actors than that, this many failures of one slot abort it all the same.
+pub const SLOT_FAILURE_LIMIT: usize = 6;
+
 /// What went wrong while collecting an iteration.
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
     #[error(transparent)]
     Transport(#[from] TransportError),
+    #[error(
+        "iteration {iteration} slot {slot} (seed {seed}) failed on {actors} actor(s), {failures} time(s); last: {why}"
+    )]
+    SlotFailed {
+        iteration: u64,
+        slot: u32,
+        seed: u64,
+        actors: usize,
+        failures: usize,
+        why: String,
+    },
 }
 
 impl WorkQueue {
+    /// Records a request; an actor that asks again while waiting is not queued twice.
+    fn ask(&mut self, actor_id: u32) {
+        if !self.waiting.contains(&actor_id) {
+            self.waiting.push_back(actor_id);
+        }
+    }
+
     /// Publishes the current weights, hands out every slot of the learner's next iteration,
     /// and returns the checked batches in slot order.
     pub fn collect_iteration<T: LearnerTransport>(
@@ -61,6 +85,7 @@ impl WorkQueue {
         let mut queue: VecDeque<u32> = (0..slots as u32).collect();
         let mut received: Vec<Option<T::Batch>> = (0..slots).map(|_| None).collect();
         let mut outstanding = slots;
+        let mut failures: Vec<Vec<u32>> = vec![Vec::new(); slots];
         while outstanding > 0 {
             while let (Some(_), Some(_)) = (queue.front(), self.waiting.front()) {
                 let (slot, actor) = (
@@ -71,7 +96,7 @@ impl WorkQueue {
             }
             match transport.next_event(poll)? {
                 None => {}
-                Some(LearnerEvent::WorkRequested { actor_id }) => self.waiting.push_back(actor_id),
+                Some(LearnerEvent::WorkRequested { actor_id }) => self.ask(actor_id),
                 Some(LearnerEvent::Batch(batch)) => {
                     let view = batch.view();
                     let meta = view.meta;
@@ -104,6 +129,23 @@ impl WorkQueue {
                             );
                             self.counters.rejected_batches += 1;
                             self.counters.slot_retries += 1;
+                            let failed = &mut failures[slot];
+                            failed.push(meta.actor_id);
+                            let mut actors = failed.clone();
+                            actors.sort_unstable();
+                            actors.dedup();
+                            if actors.len() >= SLOT_FAILURE_ACTORS
+                                || failed.len() >= SLOT_FAILURE_LIMIT
+                            {
+                                return Err(ServiceError::SlotFailed {
+                                    iteration,
+                                    slot: meta.slot,
+                                    seed: learner.seed(),
+                                    actors: actors.len(),
+                                    failures: failed.len(),
+                                    why,
+                                });
+                            }
                             queue.push_back(meta.slot);
                         }
                     }
@@ -128,14 +170,16 @@ impl WorkQueue {
         let deadline = std::time::Instant::now() + patience;
         while told < actors && std::time::Instant::now() < deadline {
             if let Some(actor) = self.waiting.pop_front() {
-                transport.reply(actor, WorkReply::Shutdown)?;
-                told += 1;
+                match transport.reply(actor, WorkReply::Shutdown) {
+                    Ok(()) | Err(TransportError::Disconnected(_)) => told += 1,
+                    Err(e) => return Err(e.into()),
+                }
                 continue;
             }
             if let Some(LearnerEvent::WorkRequested { actor_id }) =
                 transport.next_event(Duration::from_millis(100))?
             {
-                self.waiting.push_back(actor_id);
+                self.ask(actor_id);
             }
         }
         Ok(())

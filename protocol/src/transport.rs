@@ -131,7 +131,8 @@ pub trait LearnerTransport {
         timeout: Duration,
     ) -> Result<Option<LearnerEvent<Self::Batch>>, TransportError>;
 
-    /// Answers actor `actor_id`'s outstanding request.
+    /// Answers actor `actor_id`'s outstanding request; `Disconnected` when that actor is
+    /// gone (the answer, and any slot in it, did not reach anyone).
     fn reply(&mut self, actor_id: u32, reply: WorkReply) -> Result<(), TransportError>;
 }
 
@@ -171,6 +172,9 @@ pub mod in_process {
         actor_id: u32,
         to_learner: Sender<ToLearner>,
         published: Arc<Published>,
+        /// The answer channel of a request still outstanding after a timeout: asking again
+        /// waits on it instead of queueing a second request.
+        pending: Option<Receiver<WorkReply>>,
     }
 
     impl Default for InProcessLearner {
@@ -196,6 +200,7 @@ pub mod in_process {
                 actor_id,
                 to_learner: self.to_learner.clone(),
                 published: Arc::clone(&self.published),
+                pending: None,
             }
         }
     }
@@ -232,24 +237,32 @@ pub mod in_process {
             let to = self.waiting.remove(&actor_id).ok_or_else(|| {
                 TransportError::Other(format!("actor {actor_id} has no outstanding request"))
             })?;
-            // An actor that has gone away no longer needs an answer.
-            let _ = to.send(reply);
-            Ok(())
+            to.send(reply)
+                .map_err(|_| TransportError::Disconnected(format!("actor {actor_id} is gone")))
         }
     }
 
     impl ActorTransport for InProcessActor {
         fn request_work(&mut self, timeout: Duration) -> Result<Option<WorkReply>, TransportError> {
-            let (reply_to, replies) = channel();
-            self.to_learner
-                .send(ToLearner::Request {
-                    actor_id: self.actor_id,
-                    reply_to,
-                })
-                .map_err(|_| TransportError::Disconnected("the learner is gone".into()))?;
+            let replies = match self.pending.take() {
+                Some(replies) => replies,
+                None => {
+                    let (reply_to, replies) = channel();
+                    self.to_learner
+                        .send(ToLearner::Request {
+                            actor_id: self.actor_id,
+                            reply_to,
+                        })
+                        .map_err(|_| TransportError::Disconnected("the learner is gone".into()))?;
+                    replies
+                }
+            };
             match replies.recv_timeout(timeout) {
                 Ok(reply) => Ok(Some(reply)),
-                Err(RecvTimeoutError::Timeout) => Ok(None),
+                Err(RecvTimeoutError::Timeout) => {
+                    self.pending = Some(replies);
+                    Ok(None)
+                }
                 Err(RecvTimeoutError::Disconnected) => {
                     Err(TransportError::Disconnected("the learner is gone".into()))
                 }

@@ -1,0 +1,370 @@
+//! A run's config: the typed sections of each crate, composed from a base file, `--set`
+//! overrides and command-line flags.
+//!
+//! The base is `configs/<env>.toml` (compiled into the binary, so it works from any
+//! directory) or the user's `--config FILE`. Every error names the key or flag at fault, on
+//! one line.
+
+use std::path::Path;
+
+use actor::EnvConfig;
+use learner::{Algo, AlgorithmConfig, SamplingConfig};
+use protocol::NetworkConfig;
+use serde::{Deserialize, Serialize};
+
+/// `[run]`: how long and from which seed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    pub iterations: u64,
+    pub seed: u64,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            iterations: 100,
+            seed: 0,
+        }
+    }
+}
+
+/// Everything a run needs, section by section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    #[serde(default)]
+    pub run: RunSection,
+    pub env: EnvConfig,
+    #[serde(default)]
+    pub network: NetworkConfig,
+    #[serde(default)]
+    pub sampling: SamplingConfig,
+    #[serde(default)]
+    pub algorithm: AlgorithmConfig,
+}
+
+/// The thesis instances' configs, by env id (`configs/*.toml`).
+pub const BUILTIN_CONFIGS: [(&str, &str); 13] = [
+    (
+        "fvrs-5-5-full",
+        include_str!("../../configs/fvrs-5-5-full.toml"),
+    ),
+    (
+        "fvrs-5-5-noise",
+        include_str!("../../configs/fvrs-5-5-noise.toml"),
+    ),
+    (
+        "fvrs-5-7-full",
+        include_str!("../../configs/fvrs-5-7-full.toml"),
+    ),
+    (
+        "fvrs-5-7-noise",
+        include_str!("../../configs/fvrs-5-7-noise.toml"),
+    ),
+    (
+        "fvrs-7-8-full",
+        include_str!("../../configs/fvrs-7-8-full.toml"),
+    ),
+    (
+        "fvrs-7-8-noise",
+        include_str!("../../configs/fvrs-7-8-noise.toml"),
+    ),
+    ("pocman", include_str!("../../configs/pocman.toml")),
+    ("pocman-cnn", include_str!("../../configs/pocman-cnn.toml")),
+    (
+        "rocksample-11-11",
+        include_str!("../../configs/rocksample-11-11.toml"),
+    ),
+    (
+        "rocksample-4-4",
+        include_str!("../../configs/rocksample-4-4.toml"),
+    ),
+    (
+        "rocksample-5-5",
+        include_str!("../../configs/rocksample-5-5.toml"),
+    ),
+    (
+        "rocksample-5-7",
+        include_str!("../../configs/rocksample-5-7.toml"),
+    ),
+    (
+        "rocksample-7-8",
+        include_str!("../../configs/rocksample-7-8.toml"),
+    ),
+];
+
+/// The built-in config named `name` (an env id, or e.g. `pocman-cnn`).
+pub fn builtin_config(name: &str) -> Option<&'static str> {
+    BUILTIN_CONFIGS
+        .iter()
+        .find(|(id, _)| *id == name)
+        .map(|(_, text)| *text)
+}
+
+/// A config problem, reported on one line with exit code 2.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct ConfigError(pub String);
+
+/// What the command line says about the config.
+#[derive(Clone, Debug, Default)]
+pub struct Overrides {
+    /// `--env ID`: picks the built-in base, or sets `env.id` over a `--config` file.
+    pub env: Option<String>,
+    /// `--config FILE`.
+    pub config_text: Option<(String, String)>,
+    /// `--set key=value`, dotted keys (`algorithm.kl_bound=0.02`).
+    pub sets: Vec<String>,
+    pub algo: Option<Algo>,
+    pub iterations: Option<u64>,
+    pub seed: Option<u64>,
+}
+
+impl Overrides {
+    /// Reads `--config FILE` into the overrides.
+    pub fn with_config_file(mut self, path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError(format!("--config {}: {e}", path.display())))?;
+        self.config_text = Some((path.display().to_string(), text));
+        Ok(self)
+    }
+}
+
+/// The `section.key` a parse or type error at `offset` of `text` is about.
+fn key_at(text: &str, offset: usize) -> String {
+    let upto = &text[..offset.min(text.len())];
+    let line_start = upto.rfind('\n').map_or(0, |i| i + 1);
+    let line_end = text[line_start..]
+        .find('\n')
+        .map_or(text.len(), |i| line_start + i);
+    let line = &text[line_start..line_end];
+    let key = line.split('=').next().unwrap_or("").trim();
+    let section = upto[..line_start]
+        .lines()
+        .rev()
+        .find_map(|l| l.trim().strip_prefix('[').and_then(|l| l.strip_suffix(']')))
+        .map(|s| s.trim().to_string());
+    match section {
+        Some(s) if !key.is_empty() && !key.starts_with('[') => format!("{s}.{key}"),
+        Some(s) => s,
+        None => key.to_string(),
+    }
+}
+
+/// Parses `text` (named `origin` in errors) into `T`, naming the key of any error.
+fn parse<T: serde::de::DeserializeOwned>(origin: &str, text: &str) -> Result<T, ConfigError> {
+    toml::from_str(text).map_err(|e| {
+        let message = e.message().trim().replace('\n', " ");
+        match e.span() {
+            Some(span) => ConfigError(format!(
+                "{origin}: config key `{}`: {message}",
+                key_at(text, span.start)
+            )),
+            None => ConfigError(format!("{origin}: {message}")),
+        }
+    })
+}
+
+/// Reads `value` as TOML (number, boolean, array), or else as a string.
+fn override_value(value: &str) -> toml::Value {
+    toml::from_str::<toml::Table>(&format!("v = {value}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(value.to_string()))
+}
+
+/// Sets the dotted `key` in `table`.
+fn set_path(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<(), ConfigError> {
+    let parts: Vec<&str> = key.split('.').map(str::trim).collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(ConfigError(format!(
+            "--set `{key}`: expected SECTION.KEY=VALUE"
+        )));
+    }
+    let mut node = table;
+    for part in &parts[..parts.len() - 1] {
+        let entry = node
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        node = entry
+            .as_table_mut()
+            .ok_or_else(|| ConfigError(format!("--set `{key}`: `{part}` is not a section")))?;
+    }
+    node.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
+/// Composes the run's config: base, then `--set`, then flags; and checks every section.
+pub fn compose(o: &Overrides) -> Result<RunConfig, ConfigError> {
+    let (origin, text) = match (&o.config_text, &o.env) {
+        (Some((path, text)), _) => (path.clone(), text.clone()),
+        (None, Some(env)) => {
+            let text = builtin_config(env).ok_or_else(|| {
+                let ids: Vec<&str> = BUILTIN_CONFIGS.iter().map(|(id, _)| *id).collect();
+                ConfigError(format!(
+                    "--env `{env}`: no built-in config; valid: {} (or give --config FILE)",
+                    ids.join(", ")
+                ))
+            })?;
+            (format!("configs/{env}.toml"), text.to_string())
+        }
+        (None, None) => return Err(ConfigError("give --env ID or --config FILE".into())),
+    };
+    let mut table: toml::Table = parse(&origin, &text)?;
+    if let (Some(env), Some(_)) = (&o.env, &o.config_text) {
+        set_path(&mut table, "env.id", toml::Value::String(env.clone()))?;
+    }
+    // Checked before the overrides, so that a bad file is named as such.
+    let _: RunConfig = parse(
+        &origin,
+        &toml::to_string(&table).expect("a table serialises"),
+    )?;
+    for set in &o.sets {
+        let (key, value) = set
+            .split_once('=')
+            .ok_or_else(|| ConfigError(format!("--set `{set}`: expected SECTION.KEY=VALUE")))?;
+        set_path(&mut table, key.trim(), override_value(value.trim()))?;
+        let text = toml::to_string(&table).expect("a table serialises");
+        toml::from_str::<RunConfig>(&text).map_err(|e| {
+            ConfigError(format!(
+                "--set `{set}`: {}",
+                e.message().trim().replace('\n', " ")
+            ))
+        })?;
+    }
+    let mut config: RunConfig = parse(
+        "config",
+        &toml::to_string(&table).expect("a table serialises"),
+    )?;
+    if let Some(algo) = o.algo {
+        config.algorithm.algo = algo;
+    }
+    if let Some(iterations) = o.iterations {
+        config.run.iterations = iterations;
+    }
+    if let Some(seed) = o.seed {
+        config.run.seed = seed;
+    }
+    config
+        .algorithm
+        .validate()
+        .map_err(|e| ConfigError(e.to_string()))?;
+    config
+        .sampling
+        .validate()
+        .map_err(|e| ConfigError(e.to_string()))?;
+    let env = actor::make_env(&config.env).map_err(|e| ConfigError(e.to_string()))?;
+    let spec = actor::Env::spec(&env);
+    protocol::Network::new(&config.network, spec.input_dim, spec.n_actions)
+        .map_err(|e| ConfigError(e.to_string()))?;
+    Ok(config)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn env(id: &str) -> Overrides {
+        Overrides {
+            env: Some(id.into()),
+            ..Overrides::default()
+        }
+    }
+
+    #[test]
+    fn every_builtin_config_composes_and_matches_its_env() {
+        for (id, _) in BUILTIN_CONFIGS {
+            let config = compose(&env(id)).unwrap_or_else(|e| panic!("{id}: {e}"));
+            assert!(id.starts_with(&config.env.id), "{id}");
+        }
+        let fvrs = compose(&env("fvrs-5-7-noise")).unwrap();
+        assert_eq!(fvrs.run.iterations, 600);
+        assert_eq!(fvrs.sampling.steps_per_iteration, 5000);
+        let cnn = compose(&env("pocman-cnn")).unwrap();
+        assert!(matches!(cnn.network, NetworkConfig::Cnn(_)));
+        assert_eq!(
+            compose(&env("pocman"))
+                .unwrap()
+                .sampling
+                .steps_per_iteration,
+            10000
+        );
+    }
+
+    #[test]
+    fn overrides_and_flags_apply_in_order() {
+        let o = Overrides {
+            sets: vec!["algorithm.kl_bound=0.02".into(), "sampling.slots=4".into()],
+            algo: Some(Algo::Trpo),
+            iterations: Some(7),
+            seed: Some(3),
+            ..env("fvrs-5-5-full")
+        };
+        let c = compose(&o).unwrap();
+        assert_eq!(c.algorithm.kl_bound, 0.02);
+        assert_eq!(c.sampling.slots, 4);
+        assert_eq!(
+            (c.algorithm.algo, c.run.iterations, c.run.seed),
+            (Algo::Trpo, 7, 3)
+        );
+        let inf = compose(&Overrides {
+            sets: vec!["algorithm.entropy_loss_bound=inf".into()],
+            ..env("fvrs-5-5-full")
+        })
+        .unwrap();
+        assert_eq!(inf.algorithm.entropy_loss_bound, f64::INFINITY);
+    }
+
+    #[test]
+    fn errors_name_the_key_on_one_line() {
+        let cases = [
+            (vec!["algorithm.kl_bnd=0.1"], "kl_bnd"),
+            (vec!["algorithm.kl_bound=abc"], "algorithm.kl_bound"),
+            (vec!["algorithm.kl_bound=-1"], "algorithm.kl_bound"),
+            (vec!["sampling.slots=0"], "sampling.slots"),
+            (vec!["env.smell=manhattan"], "smell"),
+            (vec!["network.kind=rnn"], "network.kind"),
+            (vec!["kl_bound"], "SECTION.KEY=VALUE"),
+        ];
+        for (sets, needle) in cases {
+            let o = Overrides {
+                sets: sets.iter().map(|s| s.to_string()).collect(),
+                ..env("fvrs-5-5-full")
+            };
+            let err = compose(&o).unwrap_err().to_string();
+            assert!(err.contains(needle), "{err:?} should name {needle}");
+            assert!(!err.contains('\n'), "{err:?}");
+        }
+        let err = compose(&env("pacman")).unwrap_err().to_string();
+        assert!(
+            err.contains("pacman") && err.contains("fvrs-5-5-full"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_config_file_with_a_bad_key_is_refused_naming_section_and_key() {
+        let o = Overrides {
+            config_text: Some((
+                "my.toml".into(),
+                "[env]\nid = \"pocman\"\n[algorithm]\nkl_bound = \"big\"\n".into(),
+            )),
+            ..Overrides::default()
+        };
+        let err = compose(&o).unwrap_err().to_string();
+        assert!(
+            err.contains("my.toml") && err.contains("algorithm.kl_bound"),
+            "{err}"
+        );
+        let o = Overrides {
+            config_text: Some((
+                "my.toml".into(),
+                "[env]\nid = \"pocman\"\n[algorthm]\n".into(),
+            )),
+            ..Overrides::default()
+        };
+        let err = compose(&o).unwrap_err().to_string();
+        assert!(err.contains("algorthm"), "{err}");
+    }
+}

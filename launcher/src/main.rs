@@ -1,0 +1,117 @@
+//! `launcher`: trains a policy on an environment.
+//!
+//! Exit codes: 0 success, 2 bad input (flag, config key, env id), 1 anything else.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use launcher::config::{ConfigError, Overrides, compose};
+use launcher::run::{create_run_dir, default_run_dir, train_in_process};
+use learner::Algo;
+
+#[derive(Parser)]
+#[command(
+    name = "launcher",
+    version,
+    about = "Trains COPS and its comparison algorithms."
+)]
+struct Cli {
+    /// Actor processes; 0 runs actors and the learner in this process.
+    #[arg(long, default_value_t = 0)]
+    actors: usize,
+    /// Environment id; picks `configs/<ID>.toml` unless --config is given.
+    #[arg(long, value_name = "ID")]
+    env: Option<String>,
+    /// cops-cg, trpo, trpo-ent or tnpg.
+    #[arg(long, value_parser = parse_algo)]
+    algo: Option<Algo>,
+    #[arg(long)]
+    iterations: Option<u64>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// A config file to start from instead of the built-in one.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Overrides a config key, e.g. `--set algorithm.kl_bound=0.02` (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    sets: Vec<String>,
+    /// Where the run's files go (default `runs/<env>__<algo>__s<seed>__<time>`).
+    #[arg(long, value_name = "DIR")]
+    run_dir: Option<PathBuf>,
+}
+
+fn parse_algo(s: &str) -> Result<Algo, String> {
+    s.parse()
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    let mut overrides = Overrides {
+        env: cli.env.clone(),
+        sets: cli.sets.clone(),
+        algo: cli.algo,
+        iterations: cli.iterations,
+        seed: cli.seed,
+        ..Overrides::default()
+    };
+    if let Some(path) = &cli.config {
+        overrides = overrides.with_config_file(path)?;
+    }
+    let config = compose(&overrides)?;
+    if cli.actors > 0 {
+        return Err(ConfigError(
+            "--actors N > 0 (separate actor processes) is not available yet; use --actors 0".into(),
+        )
+        .into());
+    }
+    let dir = cli
+        .run_dir
+        .clone()
+        .unwrap_or_else(|| default_run_dir(&config));
+    create_run_dir(&dir, &config)?;
+    println!(
+        "run {}  env {}  algo {}  seed {}  iterations {}",
+        dir.display(),
+        config.env.id,
+        config.algorithm.algo.name(),
+        config.run.seed,
+        config.run.iterations
+    );
+    let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+    train_in_process(&config, &dir, threads, |m, d| {
+        println!(
+            "iter {:>4}  steps {:>9}  return {:>9.4}  disc {:>8.4}  entropy {:.4}  kl {:.5}  {:.2}s",
+            m.iteration,
+            m.env_steps,
+            m.return_mean,
+            m.disc_return_mean,
+            m.entropy,
+            m.kl,
+            d.sample_s + d.update_s
+        );
+    })?;
+    println!("metrics in {}", dir.join("metrics.csv").display());
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            if e.is::<ConfigError>() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}

@@ -39,6 +39,85 @@ pub fn create_run_dir(dir: &Path, config: &RunConfig) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Actor threads and a learner in one process, talking over the in-process transport.
+pub struct InProcessRun {
+    learner: Learner,
+    transport: InProcessLearner,
+    queue: WorkQueue,
+    actors: Vec<
+        std::thread::JoinHandle<
+            Result<actor::runtime::ActorReport, protocol::transport::TransportError>,
+        >,
+    >,
+}
+
+impl InProcessRun {
+    /// Builds the learner and starts `actor_threads` actors.
+    pub fn start(config: &RunConfig, actor_threads: usize) -> anyhow::Result<Self> {
+        let env = actor::make_env(&config.env)?;
+        let spec = actor::Env::spec(&env).clone();
+        let learner = Learner::new(
+            spec.clone(),
+            &config.network,
+            config.algorithm.clone(),
+            config.sampling.clone(),
+            config.run.seed,
+        )?;
+        let transport = InProcessLearner::new();
+        let actors = (0..actor_threads.max(1) as u32)
+            .map(|id| {
+                let mut end = transport.connect(id);
+                let network = Network::new(&config.network, spec.input_dim, spec.n_actions)?;
+                let mut sampler = SlotSampler::new(env.clone(), network);
+                Ok(std::thread::Builder::new()
+                    .name(format!("actor-{id}"))
+                    .spawn(move || {
+                        run_actor(&mut end, &mut sampler, id, ActorTimeouts::default())
+                    })?)
+            })
+            .collect::<anyhow::Result<_>>()?;
+        Ok(Self {
+            learner,
+            transport,
+            queue: WorkQueue::default(),
+            actors,
+        })
+    }
+
+    pub fn learner(&self) -> &Learner {
+        &self.learner
+    }
+
+    pub fn learner_mut(&mut self) -> &mut Learner {
+        &mut self.learner
+    }
+
+    pub fn counters(&self) -> learner::service::ServiceCounters {
+        self.queue.counters
+    }
+
+    /// Samples the learner's next iteration: the checked slot batches, in slot order.
+    pub fn collect(&mut self) -> anyhow::Result<Vec<protocol::SlotBatch>> {
+        Ok(self.queue.collect_iteration(
+            &mut self.transport,
+            &self.learner,
+            Duration::from_millis(200),
+        )?)
+    }
+
+    /// Stops the actors.
+    pub fn finish(mut self) -> anyhow::Result<()> {
+        let n = self.actors.len();
+        self.queue
+            .shutdown(&mut self.transport, n, Duration::from_secs(30))?;
+        for h in self.actors {
+            h.join()
+                .map_err(|_| anyhow::anyhow!("an actor thread panicked"))??;
+        }
+        Ok(())
+    }
+}
+
 /// Trains for `config.run.iterations` iterations with `actor_threads` in-process actors,
 /// appending to `dir/metrics.csv` and calling `on_iteration` after each row.
 pub fn train_in_process(
@@ -47,59 +126,32 @@ pub fn train_in_process(
     actor_threads: usize,
     mut on_iteration: impl FnMut(&TrainMetrics, &Diagnostics),
 ) -> anyhow::Result<Vec<TrainMetrics>> {
-    let env = actor::make_env(&config.env)?;
-    let spec = actor::Env::spec(&env).clone();
-    let mut learner = Learner::new(
-        spec.clone(),
-        &config.network,
-        config.algorithm.clone(),
-        config.sampling.clone(),
-        config.run.seed,
-    )?;
-    let mut transport = InProcessLearner::new();
+    let mut run = InProcessRun::start(config, actor_threads)?;
     let mut metrics = MetricsWriter::open(&dir.join("metrics.csv"))?;
-    let actor_threads = actor_threads.max(1);
-    let handles: Vec<_> = (0..actor_threads as u32)
-        .map(|id| {
-            let mut end = transport.connect(id);
-            let network = Network::new(&config.network, spec.input_dim, spec.n_actions)
-                .expect("checked by the learner");
-            let mut sampler = SlotSampler::new(env.clone(), network);
-            std::thread::Builder::new()
-                .name(format!("actor-{id}"))
-                .spawn(move || run_actor(&mut end, &mut sampler, id, ActorTimeouts::default()))
-                .expect("spawn an actor thread")
-        })
-        .collect();
-    let mut queue = WorkQueue::default();
     let started = Instant::now();
     let mut rows = Vec::new();
     for _ in 0..config.run.iterations {
         let t0 = Instant::now();
-        let batches =
-            queue.collect_iteration(&mut transport, &learner, Duration::from_millis(200))?;
+        let batches = run.collect()?;
         let t1 = Instant::now();
         let views: Vec<_> = batches.iter().map(|b| b.view()).collect();
         let sampled: usize = views.iter().map(|v| v.n_steps()).sum();
-        let row = learner.step(&views);
+        let row = run.learner_mut().step(&views);
         let t2 = Instant::now();
+        let counters = run.counters();
         let diagnostics = Diagnostics {
             wall_s: started.elapsed().as_secs_f64(),
             sample_s: (t1 - t0).as_secs_f64(),
             update_s: (t2 - t1).as_secs_f64(),
             steps_per_s: sampled as f64 / (t2 - t0).as_secs_f64(),
             actor_restarts: 0,
-            rejected_batches: queue.counters.rejected_batches,
-            slot_retries: queue.counters.slot_retries,
+            rejected_batches: counters.rejected_batches,
+            slot_retries: counters.slot_retries,
         };
         metrics.write(&row, &diagnostics)?;
         on_iteration(&row, &diagnostics);
         rows.push(row);
     }
-    queue.shutdown(&mut transport, actor_threads, Duration::from_secs(30))?;
-    for h in handles {
-        h.join()
-            .map_err(|_| anyhow::anyhow!("an actor thread panicked"))??;
-    }
+    run.finish()?;
     Ok(rows)
 }

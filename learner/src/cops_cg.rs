@@ -24,18 +24,27 @@ struct Multipliers {
     dual: DualSolution,
 }
 
-/// One COPS-CG step. `entropies_old` holds H(pi_old(.|x_i)); `warm` is the previous
-/// iteration's dual solution, and the new one is returned beside the outcome.
-pub fn step(
+/// Steps 1-4: everything the line search needs.
+struct Proposal {
+    w: Vec<f64>,
+    cg_residual: f64,
+    /// `w^T (F + lambda I) w`.
+    w_fisher_w: f64,
+    /// The dual's own optimum, before any floor (warm start of the next iteration).
+    solution: DualSolution,
+    multipliers: Multipliers,
+    /// theta's closed-form update.
+    closed_theta: Vec<f64>,
+}
+
+fn propose(
     input: &mut UpdateInput<'_, '_>,
     config: &AlgorithmConfig,
-    entropies_old: &[f64],
+    entropy_old: f64,
     warm: (f64, f64),
-) -> (UpdateOutcome, (f64, f64)) {
+) -> Option<Proposal> {
     let n = input.actions.len();
     let a = input.net.n_actions();
-    let entropy_old = entropies_old.iter().sum::<f64>() / n as f64;
-
     // 1-2. g and w = (F + lambda I)^{-1} g.
     let g = score_gradient(input.forward, input.actions, input.advantages);
     let damping = config.cg_damping;
@@ -46,12 +55,8 @@ pub fn step(
     );
     let w = cg.x;
     if !w.iter().all(|v| v.is_finite()) {
-        return (
-            UpdateOutcome::rejected(entropy_old, cg.residual, true),
-            warm,
-        );
+        return None;
     }
-
     // 3. The compatible advantage for every state and action.
     let mut ftilde = vec![0.0; n * a];
     input.forward.jvp(&w, &mut ftilde);
@@ -65,7 +70,6 @@ pub fn step(
         }
     }
     let log_old: Vec<f64> = input.probs_old.iter().map(|&p| safe_ln(p)).collect();
-
     // 4. The dual, warm-started, then the floor on eta.
     let dual = Dual::new(
         &log_old,
@@ -77,48 +81,83 @@ pub fn step(
     );
     let solution = dual.solve(warm);
     let fw = fisher_vector_product(input.forward, &w, damping);
+    let w_fisher_w = dot(&w, &fw);
     // TRPO's full step has eta = sqrt(w^T (F + lambda I) w / (2 epsilon)).
-    let eta_min = (dot(&w, &fw) / (2.0 * config.kl_bound)).sqrt();
-    let multipliers = floor_eta(&dual, solution, eta_min, config.eta_floor);
-    let next_warm = (solution.eta, solution.omega);
-
-    // 5. Candidates along the line search.
-    let theta = input.net.theta_range();
+    let eta_min = (w_fisher_w / (2.0 * config.kl_bound)).sqrt();
+    let mut multipliers = floor_eta(&dual, solution, eta_min, config.eta_floor);
     let (eta, omega) = multipliers.theta;
-    let closed_theta: Vec<f64> = input.params[theta.clone()]
+    multipliers.dual.kl = dual.at(eta, omega).kl;
+    let theta = input.net.theta_range();
+    let closed_theta = input.params[theta.clone()]
         .iter()
-        .zip(&w[theta.clone()])
+        .zip(&w[theta])
         .map(|(t, wt)| (eta * t + wt) / (eta + omega))
         .collect();
-    let candidate = |s: f64| -> Vec<f64> {
-        let mut p = input.params.to_vec();
-        match config.line_search {
-            LineSearch::Beta => {
-                p[theta.clone()].copy_from_slice(&closed_theta);
-                for j in 0..theta.start {
-                    p[j] += s * multipliers.beta_scale * w[j];
-                }
-            }
-            LineSearch::Joint => {
-                for (j, t) in theta.clone().zip(&closed_theta) {
-                    p[j] += s * (t - p[j]);
-                }
-                for j in 0..theta.start {
-                    p[j] += s * multipliers.beta_scale * w[j];
-                }
-            }
-            LineSearch::Eta => {
-                let eta_s = eta / s;
-                for j in theta.clone() {
-                    p[j] = (eta_s * p[j] + w[j]) / (eta_s + omega);
-                }
-                for j in 0..theta.start {
-                    p[j] += w[j] / eta_s;
-                }
+    Some(Proposal {
+        w,
+        cg_residual: cg.residual,
+        w_fisher_w,
+        solution,
+        multipliers,
+        closed_theta,
+    })
+}
+
+/// Step 5's candidate at line-search scale `s`.
+fn candidate(
+    params: &[f64],
+    theta: std::ops::Range<usize>,
+    p: &Proposal,
+    s: f64,
+    rule: LineSearch,
+) -> Vec<f64> {
+    let w = &p.w;
+    let (eta, omega) = p.multipliers.theta;
+    let mut out = params.to_vec();
+    match rule {
+        LineSearch::Beta => {
+            out[theta.clone()].copy_from_slice(&p.closed_theta);
+            for j in 0..theta.start {
+                out[j] += s * p.multipliers.beta_scale * w[j];
             }
         }
-        p
+        LineSearch::Joint => {
+            for (j, t) in theta.clone().zip(&p.closed_theta) {
+                out[j] += s * (t - out[j]);
+            }
+            for j in 0..theta.start {
+                out[j] += s * p.multipliers.beta_scale * w[j];
+            }
+        }
+        LineSearch::Eta => {
+            let eta_s = eta / s;
+            for j in theta.clone() {
+                out[j] = (eta_s * out[j] + w[j]) / (eta_s + omega);
+            }
+            for j in 0..theta.start {
+                out[j] += w[j] / eta_s;
+            }
+        }
+    }
+    out
+}
+
+/// One COPS-CG step. `entropies_old` holds H(pi_old(.|x_i)); `warm` is the previous
+/// iteration's dual solution, and the new one is returned beside the outcome.
+pub fn step(
+    input: &mut UpdateInput<'_, '_>,
+    config: &AlgorithmConfig,
+    entropies_old: &[f64],
+    warm: (f64, f64),
+) -> (UpdateOutcome, (f64, f64)) {
+    let n = input.actions.len();
+    let entropy_old = entropies_old.iter().sum::<f64>() / n as f64;
+    let Some(proposal) = propose(input, config, entropy_old, warm) else {
+        return (UpdateOutcome::rejected(entropy_old, f64::NAN, true), warm);
     };
+    let next_warm = (proposal.solution.eta, proposal.solution.omega);
+    let (eta, omega) = proposal.multipliers.theta;
+    let theta = input.net.theta_range();
     let surrogate_old = input.advantages.iter().sum::<f64>() / n as f64;
     let mut scales: Vec<f64> = (0..config.line_search_max_tries)
         .map(|k| config.line_search_ratio.powi(k as i32))
@@ -129,7 +168,13 @@ pub fn step(
     }
     let mut any_finite = false;
     for s in scales {
-        let params = candidate(s);
+        let params = candidate(
+            input.params,
+            theta.clone(),
+            &proposal,
+            s,
+            config.line_search,
+        );
         if !params.iter().all(|v| v.is_finite()) {
             continue;
         }
@@ -142,24 +187,24 @@ pub fn step(
             let outcome = UpdateOutcome {
                 params: Some(params),
                 kl: e.kl,
-                kl_dual: dual.at(eta, omega).kl,
+                kl_dual: proposal.multipliers.dual.kl,
                 entropy_new: e.entropy,
                 eta,
                 omega,
                 step_scale: s,
                 line_search_ok: true,
-                eta_floored: multipliers.floored,
-                cg_residual: cg.residual,
+                eta_floored: proposal.multipliers.floored,
+                cg_residual: proposal.cg_residual,
                 non_finite: false,
             };
             return (outcome, next_warm);
         }
     }
-    let mut rejected = UpdateOutcome::rejected(entropy_old, cg.residual, !any_finite);
+    let mut rejected = UpdateOutcome::rejected(entropy_old, proposal.cg_residual, !any_finite);
     rejected.eta = eta;
     rejected.omega = omega;
-    rejected.kl_dual = multipliers.dual.kl;
-    rejected.eta_floored = multipliers.floored;
+    rejected.kl_dual = proposal.multipliers.dual.kl;
+    rejected.eta_floored = proposal.multipliers.floored;
     (rejected, next_warm)
 }
 
@@ -190,5 +235,197 @@ fn floor_eta(dual: &Dual<'_>, solution: DualSolution, eta_min: f64, rule: EtaFlo
                 dual: refit,
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::batch::center;
+    use crate::config::EtaFloor;
+    use protocol::{Draw, Network, NetworkConfig, stream_rng};
+
+    /// A batch of random states, actions and advantages for a small network.
+    struct Fixture {
+        net: Network,
+        params: Vec<f64>,
+        inputs: Vec<f32>,
+        actions: Vec<u32>,
+        advantages: Vec<f64>,
+    }
+
+    fn fixture() -> Fixture {
+        fixture_scaled(1.0)
+    }
+
+    /// With the initial parameters multiplied by `scale` (peaked policies for scale > 1).
+    fn fixture_scaled(scale: f64) -> Fixture {
+        let net = Network::new(&NetworkConfig::default(), 12, 4).unwrap();
+        let params: Vec<f64> = net
+            .init(&mut stream_rng(1, &[]))
+            .iter()
+            .map(|p| p * scale)
+            .collect();
+        let mut rng = stream_rng(2, &[]);
+        let n = 600;
+        let inputs: Vec<f32> = (0..n * 12)
+            .map(|_| [-1.0, 0.0, 1.0][rng.below(3) as usize])
+            .collect();
+        let actions: Vec<u32> = (0..n).map(|_| rng.below(4)).collect();
+        // Advantages that favour action 1 when input 0 is positive: a learnable signal.
+        let mut advantages: Vec<f64> = (0..n)
+            .map(|i| {
+                let sign = if inputs[i * 12] > 0.0 { 1.0 } else { -1.0 };
+                sign * if actions[i] == 1 { 1.0 } else { -0.3 } + 0.1 * (rng.unit() - 0.5)
+            })
+            .collect();
+        center(&mut advantages);
+        Fixture {
+            net,
+            params,
+            inputs,
+            actions,
+            advantages,
+        }
+    }
+
+    fn with_input<R>(f: &Fixture, run: impl FnOnce(&mut UpdateInput<'_, '_>, f64) -> R) -> R {
+        let mut forward = f.net.forward(&f.params, &f.inputs);
+        let probs_old = forward.probs().to_vec();
+        let a = f.net.n_actions();
+        let entropy_old = probs_old
+            .chunks(a)
+            .map(crate::natural::entropy)
+            .sum::<f64>()
+            / f.actions.len() as f64;
+        let mut input = UpdateInput {
+            net: &f.net,
+            params: &f.params,
+            inputs: &f.inputs,
+            actions: &f.actions,
+            advantages: &f.advantages,
+            forward: &mut forward,
+            probs_old: &probs_old,
+        };
+        run(&mut input, entropy_old)
+    }
+
+    fn config(kl_bound: f64) -> AlgorithmConfig {
+        AlgorithmConfig {
+            kl_bound,
+            entropy_loss_bound: f64::INFINITY,
+            eta_floor: EtaFloor::None,
+            ..AlgorithmConfig::default()
+        }
+    }
+
+    #[test]
+    fn without_an_entropy_bound_the_full_step_is_parallel_to_w() {
+        let f = fixture();
+        let p = with_input(&f, |input, h| {
+            propose(input, &config(0.01), h, (1.0, 0.0)).unwrap()
+        });
+        assert_eq!(p.solution.omega, 0.0);
+        assert!(
+            ((p.solution.kl - 0.01) / 0.01).abs() < 1e-6,
+            "{}",
+            p.solution.kl
+        );
+        let new = candidate(&f.params, f.net.theta_range(), &p, 1.0, LineSearch::Beta);
+        let step: Vec<f64> = new.iter().zip(&f.params).map(|(a, b)| a - b).collect();
+        let cosine = dot(&step, &p.w) / (dot(&step, &step) * dot(&p.w, &p.w)).sqrt();
+        assert!(cosine > 1.0 - 1e-9, "{cosine}");
+    }
+
+    #[test]
+    fn without_an_entropy_bound_eta_tends_to_trpos_step_as_the_bound_shrinks() {
+        let f = fixture();
+        let gaps: Vec<f64> = [1e-2, 1e-3, 1e-4]
+            .iter()
+            .map(|&bound| {
+                let p = with_input(&f, |input, h| {
+                    propose(input, &config(bound), h, (1.0, 0.0)).unwrap()
+                });
+                let ratio = p.solution.eta * (2.0 * bound / p.w_fisher_w).sqrt();
+                (ratio - 1.0).abs()
+            })
+            .collect();
+        assert!(gaps[0] > gaps[1] && gaps[1] > gaps[2], "{gaps:?}");
+        assert!(gaps[2] < 0.02, "{gaps:?}");
+    }
+
+    #[test]
+    fn an_accepted_step_respects_the_kl_bound_and_improves_the_surrogate() {
+        let f = fixture();
+        for bound in [0.002, 0.01, 0.05] {
+            for rule in [LineSearch::Beta, LineSearch::Joint, LineSearch::Eta] {
+                let c = AlgorithmConfig {
+                    kl_bound: bound,
+                    line_search: rule,
+                    ..AlgorithmConfig::default()
+                };
+                let (outcome, _) = with_input(&f, |input, _| {
+                    let a = f.net.n_actions();
+                    let hs: Vec<f64> = input
+                        .probs_old
+                        .chunks(a)
+                        .map(crate::natural::entropy)
+                        .collect();
+                    step(input, &c, &hs, (1.0, 0.0))
+                });
+                assert!(outcome.line_search_ok, "{bound} {rule:?}");
+                assert!(outcome.kl <= bound, "{bound} {rule:?}: {}", outcome.kl);
+                let params = outcome.params.unwrap();
+                let e = crate::natural::evaluate(
+                    &f.net,
+                    &params,
+                    &f.inputs,
+                    &f.actions,
+                    &f.advantages,
+                    &f.net.forward(&f.params, &f.inputs).probs().to_vec(),
+                );
+                assert!(e.surrogate > 0.0 && (e.kl - outcome.kl).abs() < 1e-15);
+            }
+        }
+    }
+
+    // A near-uniform old policy, a generous KL bound and a tight entropy bound: the
+    // entropy constraint binds, the KL one is slack, and the dual's eta sits at 1e-8.
+    const SCALE: f64 = 1.0;
+    const KL: f64 = 0.5;
+    const KAPPA: f64 = 1e-4;
+
+    #[test]
+    fn the_trpo_floor_lifts_an_eta_at_its_bound_and_the_step_is_still_taken() {
+        // A tight entropy bound with a long natural step: the dual puts eta at its lower
+        // bound, where w_beta / eta would explode.
+        let f = fixture_scaled(SCALE);
+        let loose = AlgorithmConfig {
+            kl_bound: KL,
+            entropy_loss_bound: KAPPA,
+            cg_damping: 0.1,
+            eta_floor: EtaFloor::None,
+            ..AlgorithmConfig::default()
+        };
+        let p = with_input(&f, |input, h| {
+            propose(input, &loose, h, (1.0, 0.0)).unwrap()
+        });
+        assert!(p.solution.eta <= 1e-6, "the dual's eta: {}", p.solution.eta);
+        let floored = AlgorithmConfig {
+            eta_floor: EtaFloor::Trpo,
+            ..loose.clone()
+        };
+        let (outcome, _) = with_input(&f, |input, _| {
+            let a = f.net.n_actions();
+            let hs: Vec<f64> = input
+                .probs_old
+                .chunks(a)
+                .map(crate::natural::entropy)
+                .collect();
+            step(input, &floored, &hs, (1.0, 0.0))
+        });
+        assert!(outcome.eta_floored && outcome.line_search_ok, "{outcome:?}");
+        assert!(outcome.step_scale > 0.0, "beta moved too: {outcome:?}");
+        assert!(outcome.kl <= KL);
     }
 }

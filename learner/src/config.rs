@@ -170,7 +170,7 @@ impl AlgorithmConfig {
         if !(self.kl_bound.is_finite() && self.kl_bound > 0.0) {
             return fail("algorithm.kl_bound", "a finite positive number");
         }
-        if !(self.entropy_loss_bound > 0.0) {
+        if self.entropy_loss_bound.is_nan() || self.entropy_loss_bound <= 0.0 {
             return fail("algorithm.entropy_loss_bound", "a positive number or inf");
         }
         if self.cg_iters == 0 {

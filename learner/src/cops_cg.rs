@@ -28,7 +28,8 @@ struct Multipliers {
 struct Proposal {
     w: Vec<f64>,
     cg_residual: f64,
-    /// `w^T (F + lambda I) w`.
+    /// `w^T (F + lambda I) w`, kept for the tests of TRPO's limit.
+    #[cfg_attr(not(test), allow(dead_code))]
     w_fisher_w: f64,
     /// The dual's own optimum, before any floor (warm start of the next iteration).
     solution: DualSolution,
@@ -382,7 +383,7 @@ mod tests {
                     &f.inputs,
                     &f.actions,
                     &f.advantages,
-                    &f.net.forward(&f.params, &f.inputs).probs().to_vec(),
+                    f.net.forward(&f.params, &f.inputs).probs(),
                 );
                 assert!(e.surrogate > 0.0 && (e.kl - outcome.kl).abs() < 1e-15);
             }

@@ -269,7 +269,8 @@ mod tests {
 
     #[test]
     fn each_kind_of_damage_is_caught() {
-        let damage: Vec<(&str, fn(&mut SlotBatch))> = vec![
+        type Damage = fn(&mut SlotBatch);
+        let damage: Vec<(&str, Damage)> = vec![
             ("Lengths", |b| {
                 b.rewards.pop();
             }),

@@ -39,7 +39,7 @@ impl CnnConfig {
         input_dim: usize,
     ) -> Result<(Windows, Vec<LayerShape>), NetworkError> {
         let bad = |what: String| Err(NetworkError::Shape(what));
-        if self.row_width == 0 || input_dim % self.row_width != 0 {
+        if self.row_width == 0 || !input_dim.is_multiple_of(self.row_width) {
             return bad(format!(
                 "cnn `row_width` {} does not divide the input dimension {input_dim}",
                 self.row_width

@@ -1,0 +1,99 @@
+use std::process::{Command, Output};
+
+fn launcher(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_launcher"))
+        .args(args)
+        .output()
+        .expect("the launcher binary runs")
+}
+
+fn tempdir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("cops-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn assert_usage_error(out: &Output, needle: &str) {
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(needle),
+        "{stderr:?} should mention {needle:?}"
+    );
+    assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr:?}");
+}
+
+#[test]
+fn a_run_writes_its_config_and_one_metrics_row_per_iteration() {
+    let dir = tempdir("run");
+    let out = launcher(&[
+        "--actors",
+        "0",
+        "--env",
+        "fvrs-5-5-full",
+        "--algo",
+        "trpo",
+        "--iterations",
+        "3",
+        "--seed",
+        "4",
+        "--run-dir",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        stdout.lines().filter(|l| l.starts_with("iter ")).count(),
+        3,
+        "{stdout}"
+    );
+    let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    let lines: Vec<&str> = metrics.lines().collect();
+    assert_eq!(lines.len(), 4);
+    assert!(lines[0].starts_with("iteration,env_steps,rollout/return_mean"));
+    let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(
+        config.contains("algo = \"trpo\"") && config.contains("seed = 4"),
+        "{config}"
+    );
+    // The resolved config runs again as a --config file, and the directory is not reused.
+    let again = launcher(&[
+        "--config",
+        dir.join("config.toml").to_str().unwrap(),
+        "--run-dir",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(again.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already holds a run"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_input_is_a_one_line_error_with_exit_code_2() {
+    assert_usage_error(&launcher(&["--env", "pacman"]), "pacman");
+    assert_usage_error(
+        &launcher(&["--env", "pocman", "--set", "algorithm.kl_bnd=1"]),
+        "kl_bnd",
+    );
+    assert_usage_error(
+        &launcher(&["--env", "pocman", "--set", "sampling.slots=x"]),
+        "sampling.slots",
+    );
+    assert_usage_error(&launcher(&["--env", "pocman", "--algo", "ppo"]), "ppo");
+    assert_usage_error(&launcher(&["--iterations", "3"]), "--env");
+    let bad = tempdir("bad.toml");
+    std::fs::write(
+        &bad,
+        "[env]\nid = \"pocman\"\n[algorithm]\nkl_bound = \"big\"\n",
+    )
+    .unwrap();
+    assert_usage_error(
+        &launcher(&["--config", bad.to_str().unwrap()]),
+        "algorithm.kl_bound",
+    );
+    std::fs::remove_file(&bad).unwrap();
+}

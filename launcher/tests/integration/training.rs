@@ -1,0 +1,147 @@
+use launcher::config::{Overrides, RunConfig, compose};
+use launcher::run::{InProcessRun, train_in_process};
+use learner::Algo;
+use learner::metrics::TrainMetrics;
+
+fn config(env: &str, algo: Algo, iterations: u64, seed: u64, sets: &[&str]) -> RunConfig {
+    compose(&Overrides {
+        env: Some(env.into()),
+        algo: Some(algo),
+        iterations: Some(iterations),
+        seed: Some(seed),
+        sets: sets.iter().map(|s| s.to_string()).collect(),
+        ..Overrides::default()
+    })
+    .unwrap()
+}
+
+/// The rows as `metrics.csv` writes them (NaN compares equal to itself there).
+fn text(rows: &[TrainMetrics]) -> Vec<Vec<String>> {
+    rows.iter().map(|r| r.values()).collect()
+}
+
+fn train(c: &RunConfig, threads: usize) -> Vec<TrainMetrics> {
+    let dir = tempdir();
+    train_in_process(c, &dir, threads, |_, _| {}).unwrap()
+}
+
+fn tempdir() -> std::path::PathBuf {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let dir = std::env::temp_dir().join(format!(
+        "cops-launcher-test-{}-{}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The mean over the last 10 iterations of `rollout/disc_return_mean`.
+fn final_return(rows: &[TrainMetrics]) -> f64 {
+    let tail = &rows[rows.len() - 10..];
+    tail.iter().map(|r| r.disc_return_mean).sum::<f64>() / 10.0
+}
+
+#[test]
+fn deterministic_metrics_do_not_depend_on_the_number_of_actors() {
+    for (env, algo, sets) in [
+        (
+            "fvrs-5-5-noise",
+            Algo::CopsCg,
+            vec!["algorithm.baseline=\"linear\""],
+        ),
+        (
+            "pocman",
+            Algo::Trpo,
+            vec!["sampling.steps_per_iteration=2000"],
+        ),
+    ] {
+        let c = config(env, algo, 4, 7, &sets);
+        let one = text(&train(&c, 1));
+        assert_eq!(one, text(&train(&c, 3)), "{env}");
+        assert_eq!(one, text(&train(&c, 1)), "{env}: the same seed twice");
+        assert_ne!(
+            one,
+            text(&train(&config(env, algo, 4, 8, &sets), 2)),
+            "{env}: another seed"
+        );
+    }
+}
+
+#[test]
+fn every_accepted_step_respects_the_kl_bound() {
+    for algo in [Algo::CopsCg, Algo::Trpo, Algo::TrpoEnt, Algo::Tnpg] {
+        let rows = train(&config("fvrs-5-5-full", algo, 25, 2, &[]), 2);
+        let accepted = rows.iter().filter(|r| r.line_search_ok).count();
+        assert!(accepted > 0, "{algo:?} never stepped");
+        for r in rows.iter().filter(|r| r.line_search_ok) {
+            assert!(
+                r.kl <= 0.01 && r.kl > 0.0,
+                "{algo:?} iteration {}: kl {}",
+                r.iteration,
+                r.kl
+            );
+        }
+    }
+}
+
+/// The always-East policy's discounted return on fvrs-5-5-full (reward 1 after 5 steps).
+const EAST: f64 = 0.81;
+
+#[test]
+fn cops_cg_learns_fvrs_5_5_full_beyond_the_east_policy() {
+    let finals: Vec<f64> = (1..=3)
+        .map(|seed| {
+            final_return(&train(
+                &config("fvrs-5-5-full", Algo::CopsCg, 600, seed, &[]),
+                2,
+            ))
+        })
+        .collect();
+    let mean = finals.iter().sum::<f64>() / 3.0;
+    assert!(mean >= 1.0, "COPS-CG after 600 iterations: {finals:?}");
+}
+
+#[test]
+fn trpo_learns_fvrs_5_5_full_beyond_the_east_policy() {
+    let finals: Vec<f64> = (1..=3)
+        .map(|seed| {
+            final_return(&train(
+                &config("fvrs-5-5-full", Algo::Trpo, 150, seed, &[]),
+                2,
+            ))
+        })
+        .collect();
+    let mean = finals.iter().sum::<f64>() / 3.0;
+    assert!(mean >= 1.0, "TRPO after 150 iterations: {finals:?}");
+}
+
+#[test]
+fn cops_cg_with_the_advantages_flipped_does_not_learn() {
+    // The same loop as training, but the learner sees negated rewards: returns and centred
+    // advantages flip sign, so the update climbs the wrong way. The returns reported are the
+    // true ones.
+    let mut finals = Vec::new();
+    for seed in 1..=3 {
+        let c = config("fvrs-5-5-full", Algo::CopsCg, 600, seed, &[]);
+        let mut run = InProcessRun::start(&c, 2).unwrap();
+        let mut true_returns = Vec::new();
+        for _ in 0..c.run.iterations {
+            let mut batches = run.collect().unwrap();
+            for b in &mut batches {
+                for r in &mut b.rewards {
+                    *r = -*r;
+                }
+            }
+            let views: Vec<_> = batches.iter().map(|b| b.view()).collect();
+            let row = run.learner_mut().step(&views);
+            true_returns.push(-row.disc_return_mean);
+        }
+        run.finish().unwrap();
+        finals.push(true_returns[true_returns.len() - 10..].iter().sum::<f64>() / 10.0);
+    }
+    let mean = finals.iter().sum::<f64>() / 3.0;
+    assert!(mean < EAST, "flipped COPS-CG: {finals:?}");
+}

@@ -25,6 +25,7 @@ pub enum LearnerError {
 }
 
 /// Everything the learner carries from one iteration to the next.
+#[derive(Clone)]
 pub struct Learner {
     spec: EnvSpec,
     network: Network,

@@ -15,6 +15,8 @@
 //! projected Newton method with backtracking, in both variables or in one when the other is
 //! fixed (`omega = 0` when kappa is infinite; eta fixed after flooring).
 
+use rayon::prelude::*;
+
 /// Bounds of the multipliers.
 pub const ETA_MIN: f64 = 1e-8;
 pub const ETA_MAX: f64 = 1e8;
@@ -88,44 +90,20 @@ impl<'a> Dual<'a> {
         let a = self.n_actions;
         let n = self.log_old.len() / a;
         let tau = eta + omega;
-        let mut s = vec![0.0; a];
-        let mut q = vec![0.0; a];
-        let (mut lse_sum, mut kl_sum, mut h_sum) = (0.0, 0.0, 0.0);
-        let (mut var_d, mut cov_ds, mut var_s) = (0.0, 0.0, 0.0);
-        for i in 0..n {
-            let l = &self.log_old[i * a..(i + 1) * a];
-            let f = &self.ftilde[i * a..(i + 1) * a];
-            for k in 0..a {
-                s[k] = (eta * l[k] + f[k]) / tau;
+        // Per-chunk sums, combined in chunk order: the same bits for any thread count.
+        let partial: Vec<[f64; 6]> = self
+            .log_old
+            .par_chunks(STATES_PER_CHUNK * a)
+            .zip(self.ftilde.par_chunks(STATES_PER_CHUNK * a))
+            .map(|(l, f)| state_sums(l, f, a, eta, tau))
+            .collect();
+        let mut sums = [0.0; 6];
+        for p in &partial {
+            for (s, v) in sums.iter_mut().zip(p) {
+                *s += v;
             }
-            let max = s.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let mut z = 0.0;
-            for k in 0..a {
-                q[k] = (s[k] - max).exp();
-                z += q[k];
-            }
-            let lse = max + z.ln();
-            for qk in q.iter_mut() {
-                *qk /= z;
-            }
-            // Two-pass moments of d = s - l and s under q.
-            let (mut mean_s, mut mean_d) = (0.0, 0.0);
-            for k in 0..a {
-                mean_s += q[k] * s[k];
-                mean_d += q[k] * (s[k] - l[k]);
-            }
-            for k in 0..a {
-                let (ds, dd) = (s[k] - mean_s, s[k] - l[k] - mean_d);
-                var_s += q[k] * ds * ds;
-                var_d += q[k] * dd * dd;
-                cov_ds += q[k] * dd * ds;
-            }
-            let h_q = lse - mean_s;
-            // KL(q || pi_old) = E_q[log q - l] = E_q[s - l] - lse = mean_d - lse.
-            kl_sum += mean_d - lse;
-            h_sum += h_q;
-            lse_sum += lse;
         }
+        let [lse_sum, kl_sum, h_sum, var_d, cov_ds, var_s] = sums;
         let nf = n as f64;
         let (lse_mean, kl, entropy) = (lse_sum / nf, kl_sum / nf, h_sum / nf);
         let (value, grad_omega) = if self.has_entropy_bound() {
@@ -228,6 +206,61 @@ impl<'a> Dual<'a> {
         }
     }
 }
+
+/// States per parallel chunk of the dual's sums.
+const STATES_PER_CHUNK: usize = 512;
+
+/// Sums over the states of one chunk: log-sum-exp, KL(q || pi_old), H(q), and the moments
+/// Var d, Cov(d, s), Var s of `d = s - l` and `s` under q.
+fn state_sums(log_old: &[f64], ftilde: &[f64], a: usize, eta: f64, tau: f64) -> [f64; 6] {
+    let mut s = [0.0f64; MAX_STACK_ACTIONS];
+    let mut q = [0.0f64; MAX_STACK_ACTIONS];
+    let mut heap_s = Vec::new();
+    let mut heap_q = Vec::new();
+    let (s, q): (&mut [f64], &mut [f64]) = if a <= MAX_STACK_ACTIONS {
+        (&mut s[..a], &mut q[..a])
+    } else {
+        heap_s.resize(a, 0.0);
+        heap_q.resize(a, 0.0);
+        (&mut heap_s, &mut heap_q)
+    };
+    let mut sums = [0.0; 6];
+    for (l, f) in log_old.chunks_exact(a).zip(ftilde.chunks_exact(a)) {
+        for k in 0..a {
+            s[k] = (eta * l[k] + f[k]) / tau;
+        }
+        let max = s.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let mut z = 0.0;
+        for k in 0..a {
+            q[k] = (s[k] - max).exp();
+            z += q[k];
+        }
+        let lse = max + z.ln();
+        for qk in q.iter_mut() {
+            *qk /= z;
+        }
+        // Two-pass moments of d = s - l and s under q.
+        let (mut mean_s, mut mean_d) = (0.0, 0.0);
+        for k in 0..a {
+            mean_s += q[k] * s[k];
+            mean_d += q[k] * (s[k] - l[k]);
+        }
+        for k in 0..a {
+            let (ds, dd) = (s[k] - mean_s, s[k] - l[k] - mean_d);
+            sums[3] += q[k] * dd * dd;
+            sums[4] += q[k] * dd * ds;
+            sums[5] += q[k] * ds * ds;
+        }
+        // KL(q || pi_old) = E_q[log q - l] = E_q[s - l] - lse; H(q) = lse - E_q[s].
+        sums[0] += lse;
+        sums[1] += mean_d - lse;
+        sums[2] += lse - mean_s;
+    }
+    sums
+}
+
+/// Action counts up to this use stack buffers in the dual's inner loop.
+const MAX_STACK_ACTIONS: usize = 32;
 
 /// The Newton direction on the free variables, or steepest descent when the Hessian is not
 /// positive there. Zero when nothing is free.

@@ -162,17 +162,34 @@ pub fn evaluate(
     advantages: &[f64],
     probs_old: &[f64],
 ) -> Evaluation {
+    use rayon::prelude::*;
+    const STATES_PER_CHUNK: usize = 512;
     let fwd = net.forward(params, inputs);
     let a = net.n_actions();
     let n = fwd.len();
+    // Per-chunk sums, combined in chunk order: the same bits for any thread count.
+    let partial: Vec<[f64; 3]> = fwd
+        .probs()
+        .par_chunks(STATES_PER_CHUNK * a)
+        .enumerate()
+        .map(|(c, probs)| {
+            let mut sums = [0.0; 3];
+            for (k, p) in probs.chunks_exact(a).enumerate() {
+                let i = c * STATES_PER_CHUNK + k;
+                let q = &probs_old[i * a..(i + 1) * a];
+                let act = actions[i] as usize;
+                sums[0] += p[act] / q[act] * advantages[i];
+                sums[1] += kl(q, p);
+                sums[2] += entropy(p);
+            }
+            sums
+        })
+        .collect();
     let (mut surrogate, mut kl_sum, mut h_sum) = (0.0, 0.0, 0.0);
-    for i in 0..n {
-        let p = &fwd.probs()[i * a..(i + 1) * a];
-        let q = &probs_old[i * a..(i + 1) * a];
-        let act = actions[i] as usize;
-        surrogate += p[act] / q[act] * advantages[i];
-        kl_sum += kl(q, p);
-        h_sum += entropy(p);
+    for s in &partial {
+        surrogate += s[0];
+        kl_sum += s[1];
+        h_sum += s[2];
     }
     let nf = n as f64;
     let e = Evaluation {

@@ -1,0 +1,95 @@
+//! One learner update on a real batch, and one whole in-process iteration.
+//! Run with `cargo bench -p launcher --bench update`.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use launcher::config::{Overrides, RunConfig, compose};
+use launcher::run::InProcessRun;
+use learner::Algo;
+
+fn config(name: &str, env: Option<&str>, algo: Algo) -> RunConfig {
+    let mut o = Overrides {
+        env: Some(name.into()),
+        algo: Some(algo),
+        iterations: Some(1),
+        seed: Some(1),
+        ..Overrides::default()
+    };
+    if let Some(env) = env {
+        o.sets.push(format!("env.id=\"{env}\""));
+    }
+    compose(&o).unwrap()
+}
+
+fn bench_update(c: &mut Criterion, label: &str, cfg: &RunConfig) {
+    let mut run = InProcessRun::start(cfg, 2).unwrap();
+    let batches = run.collect().unwrap();
+    let learner = run.learner().clone();
+    run.finish().unwrap();
+    let views: Vec<_> = batches.iter().map(|b| b.view()).collect();
+    let mut group = c.benchmark_group("update");
+    group.sample_size(10);
+    group.bench_function(label, |b| {
+        b.iter_batched(
+            || learner.clone(),
+            |mut l| l.step(&views),
+            criterion::BatchSize::LargeInput,
+        )
+    });
+    group.finish();
+}
+
+fn bench_iteration(c: &mut Criterion, label: &str, cfg: &RunConfig) {
+    let mut run = InProcessRun::start(cfg, 2).unwrap();
+    let mut group = c.benchmark_group("iteration");
+    group.sample_size(10);
+    group.bench_function(label, |b| {
+        b.iter(|| {
+            let batches = run.collect().unwrap();
+            let views: Vec<_> = batches.iter().map(|b| b.view()).collect();
+            run.learner_mut().step(&views)
+        })
+    });
+    group.finish();
+    run.finish().unwrap();
+}
+
+fn updates(c: &mut Criterion) {
+    bench_update(
+        c,
+        "cops-cg/fvrs-7-8-noise",
+        &config("fvrs-7-8-noise", None, Algo::CopsCg),
+    );
+    bench_update(
+        c,
+        "trpo/fvrs-7-8-noise",
+        &config("fvrs-7-8-noise", None, Algo::Trpo),
+    );
+    bench_update(
+        c,
+        "cops-cg/pocman-mlp",
+        &config("pocman", None, Algo::CopsCg),
+    );
+    bench_update(
+        c,
+        "cops-cg/pocman-cnn",
+        &config("pocman-cnn", None, Algo::CopsCg),
+    );
+    bench_iteration(
+        c,
+        "cops-cg/fvrs-5-7-full",
+        &config("fvrs-5-7-full", None, Algo::CopsCg),
+    );
+    bench_iteration(
+        c,
+        "cops-cg/fvrs-5-7-noise",
+        &config("fvrs-5-7-noise", None, Algo::CopsCg),
+    );
+    bench_iteration(
+        c,
+        "cops-cg/pocman-cnn",
+        &config("pocman-cnn", None, Algo::CopsCg),
+    );
+}
+
+criterion_group!(benches, updates);
+criterion_main!(benches);

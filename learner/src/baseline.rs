@@ -13,14 +13,14 @@ use faer::{Mat, Side};
 use protocol::{Draw, Network, StreamRng};
 
 use crate::batch::IterationBatch;
-use crate::config::BaselineKind;
+use crate::config::{BaselineFit, BaselineKind};
 
 /// A baseline and what it carries from one iteration to the next.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Baseline {
     None,
     Linear { coefficients: Option<Vec<f64>> },
-    Compatible { v: Vec<f64> },
+    Compatible { v: Vec<f64>, fit: BaselineFit },
 }
 
 /// Adam settings of the compatible fit (thesis Appendix B).
@@ -32,12 +32,13 @@ const ADAM_BETA2: f64 = 0.999;
 const ADAM_EPSILON: f64 = 1e-8;
 
 impl Baseline {
-    pub fn new(kind: BaselineKind, n_params: usize) -> Self {
+    pub fn new(kind: BaselineKind, fit: BaselineFit, n_params: usize) -> Self {
         match kind {
             BaselineKind::None => Self::None,
             BaselineKind::Linear => Self::Linear { coefficients: None },
             BaselineKind::Compatible => Self::Compatible {
                 v: vec![0.0; n_params],
+                fit,
             },
         }
     }
@@ -67,17 +68,29 @@ impl Baseline {
                 *coefficients = fit_ridge(&features, returns).or(coefficients.take());
                 values
             }
-            Self::Compatible { v } => {
-                fit_compatible(v, batch, returns, net, params, l2, rng);
-                let mut fwd = net.forward(params, &batch.inputs);
-                let a = net.n_actions();
-                let mut u = vec![0.0; batch.len() * a];
-                fwd.jvp(v, &mut u);
-                fwd.probs()
-                    .chunks_exact(a)
-                    .zip(u.chunks_exact(a))
-                    .map(|(p, u)| p.iter().zip(u).map(|(p, u)| p * u).sum())
-                    .collect()
+            Self::Compatible { v, fit } => {
+                let predict = |v: &[f64]| -> Vec<f64> {
+                    let mut fwd = net.forward(params, &batch.inputs);
+                    let a = net.n_actions();
+                    let mut u = vec![0.0; batch.len() * a];
+                    fwd.jvp(v, &mut u);
+                    fwd.probs()
+                        .chunks_exact(a)
+                        .zip(u.chunks_exact(a))
+                        .map(|(p, u)| p.iter().zip(u).map(|(p, u)| p * u).sum())
+                        .collect()
+                };
+                match fit {
+                    BaselineFit::Current => {
+                        fit_compatible(v, batch, returns, net, params, l2, rng);
+                        predict(v)
+                    }
+                    BaselineFit::Previous => {
+                        let values = predict(v);
+                        fit_compatible(v, batch, returns, net, params, l2, rng);
+                        values
+                    }
+                }
             }
         }
     }
@@ -202,7 +215,7 @@ mod tests {
         let returns: Vec<f64> = inputs.iter().map(|&x| 3.0 + 2.0 * f64::from(x)).collect();
         let net = Network::new(&NetworkConfig::default(), 1, 2).unwrap();
         let params = net.init(&mut stream_rng(1, &[]));
-        let mut b = Baseline::new(BaselineKind::Linear, net.n_params());
+        let mut b = Baseline::new(BaselineKind::Linear, BaselineFit::Current, net.n_params());
         let mut rng = stream_rng(2, &[]);
         let first = b.values(&batch, &returns, &net, &params, 0.0, &mut rng);
         assert!(
@@ -238,21 +251,32 @@ mod tests {
         };
         let batch = IterationBatch::assemble(&[slot.view()], None);
         let returns: Vec<f64> = (0..n).map(|i| f64::from(inputs[i * 3]) * 0.5).collect();
-        let mut b = Baseline::new(BaselineKind::Compatible, net.n_params());
-        let values = b.values(
-            &batch,
-            &returns,
-            &net,
-            &params,
-            1e-3,
-            &mut stream_rng(5, &[]),
-        );
-        let error: f64 = values
+        let fitted = |fit, seed: u64| {
+            let mut b = Baseline::new(BaselineKind::Compatible, fit, net.n_params());
+            let mut values = Vec::new();
+            for k in 0..2u64 {
+                values.push(b.values(
+                    &batch,
+                    &returns,
+                    &net,
+                    &params,
+                    1e-3,
+                    &mut stream_rng(seed + k, &[]),
+                ));
+            }
+            values
+        };
+        let current = fitted(BaselineFit::Current, 5);
+        let error: f64 = current[0]
             .iter()
             .zip(&returns)
             .map(|(v, r)| (v - r) * (v - r))
             .sum();
         let baseline_error: f64 = returns.iter().map(|r| r * r).sum();
         assert!(error < 0.5 * baseline_error, "{error} vs {baseline_error}");
+        // Fitted on the previous batch: nothing before the first fit, then the v of that fit.
+        let previous = fitted(BaselineFit::Previous, 5);
+        assert!(previous[0].iter().all(|&v| v == 0.0));
+        assert_eq!(previous[1], current[0]);
     }
 }

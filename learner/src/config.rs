@@ -49,6 +49,17 @@ pub enum BaselineKind {
     Compatible,
 }
 
+/// Which batch the compatible baseline is fitted on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BaselineFit {
+    /// The current batch, then predicted on it (algorithms.md Section 2's decision).
+    #[default]
+    Current,
+    /// The previous batch: predict with the v fitted last iteration, then fit on this one.
+    Previous,
+}
+
 /// Which step scale COPS-CG's backtracking line search applies to.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -94,6 +105,8 @@ pub struct AlgorithmConfig {
     pub baseline: BaselineKind,
     /// L2 weight of the compatible baseline's fit.
     pub baseline_l2: f64,
+    /// Which batch the compatible baseline is fitted on.
+    pub baseline_fit: BaselineFit,
     pub center_adv: bool,
     /// TRPO with augmented entropy: the entropy bonus weight.
     pub entcoeff: f64,
@@ -117,6 +130,7 @@ impl Default for AlgorithmConfig {
             line_search_max_tries: 15,
             baseline: BaselineKind::None,
             baseline_l2: 1e-3,
+            baseline_fit: BaselineFit::Current,
             center_adv: true,
             entcoeff: 0.01,
             entropy_in_reward: false,

@@ -64,7 +64,7 @@ impl Learner {
         let network = Network::new(network, spec.input_dim, spec.n_actions)?;
         let mut params = network.init(&mut stream_rng(seed, &[INIT_STREAM]));
         to_f32_grid(&mut params);
-        let baseline = Baseline::new(config.baseline, network.n_params());
+        let baseline = Baseline::new(config.baseline, config.baseline_fit, network.n_params());
         Ok(Self {
             spec,
             network,

@@ -145,3 +145,40 @@ fn cops_cg_with_the_advantages_flipped_does_not_learn() {
     let mean = finals.iter().sum::<f64>() / 3.0;
     assert!(mean < EAST, "flipped COPS-CG: {finals:?}");
 }
+
+#[test]
+fn with_a_wide_kl_bound_the_eta_floor_keeps_cops_learning_where_the_literal_rule_stalls() {
+    // algorithms.md Section 3: with kl_bound = 0.02 the dual's eta reaches its lower bound,
+    // w_beta / eta explodes, only theta-only steps pass and push the policy back to uniform.
+    let run = |floor: &str| {
+        let rows = train(
+            &config(
+                "fvrs-5-5-full",
+                Algo::CopsCg,
+                300,
+                1,
+                &[
+                    "algorithm.kl_bound=0.02",
+                    &format!("algorithm.eta_floor=\"{floor}\""),
+                ],
+            ),
+            2,
+        );
+        let min_eta = rows
+            .iter()
+            .map(|r| r.eta)
+            .filter(|e| !e.is_nan())
+            .fold(f64::INFINITY, f64::min);
+        let floored = rows.iter().filter(|r| r.eta_floored).count();
+        (final_return(&rows), min_eta, floored)
+    };
+    let (literal, literal_eta, _) = run("none");
+    assert!(
+        literal_eta <= 1e-7,
+        "the dual's eta reaches its bound: {literal_eta}"
+    );
+    assert!(literal < EAST, "the literal rule stalls: {literal}");
+    let (floored, _, count) = run("trpo");
+    assert!(count > 0);
+    assert!(floored > EAST, "the floor keeps learning: {floored}");
+}

@@ -11,7 +11,7 @@
 
 use crate::config::{AlgorithmConfig, EtaFloor, LineSearch};
 use crate::dual::{Dual, DualSolution};
-use crate::natural::{conjugate_gradient, dot, fisher_vector_product, safe_ln, score_gradient};
+use crate::natural::{dot, fisher_vector_product, natural_direction, safe_ln, score_gradient};
 use crate::update::{UpdateInput, UpdateOutcome};
 
 /// The multipliers the update uses, and what produced them.
@@ -49,11 +49,7 @@ fn propose(
     // 1-2. g and w = (F + lambda I)^{-1} g.
     let g = score_gradient(input.forward, input.actions, input.advantages);
     let damping = config.cg_damping;
-    let cg = conjugate_gradient(
-        |v| fisher_vector_product(input.forward, v, damping),
-        &g,
-        config.cg_iters,
-    );
+    let cg = natural_direction(input.forward, &g, damping, config.cg_iters);
     let w = cg.x;
     if !w.iter().all(|v| v.is_finite()) {
         return None;

@@ -109,6 +109,17 @@ pub fn conjugate_gradient(
     }
 }
 
+/// The natural direction `w = (F + damping I)^{-1} g` by `iters` CG iterations on the
+/// Fisher-vector product at the forward pass's parameters.
+pub fn natural_direction(
+    fwd: &mut Forward<'_>,
+    g: &[f64],
+    damping: f64,
+    iters: usize,
+) -> CgSolution {
+    conjugate_gradient(|v| fisher_vector_product(fwd, v, damping), g, iters)
+}
+
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }

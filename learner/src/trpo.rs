@@ -5,7 +5,7 @@
 
 use crate::config::{Algo, AlgorithmConfig};
 use crate::natural::{
-    conjugate_gradient, dot, entropy_gradient, fisher_vector_product, score_gradient,
+    dot, entropy_gradient, fisher_vector_product, natural_direction, score_gradient,
 };
 use crate::update::{UpdateInput, UpdateOutcome};
 
@@ -28,11 +28,7 @@ pub fn step(
         }
     }
     let damping = config.cg_damping;
-    let cg = conjugate_gradient(
-        |v| fisher_vector_product(input.forward, v, damping),
-        &g,
-        config.cg_iters,
-    );
+    let cg = natural_direction(input.forward, &g, damping, config.cg_iters);
     let w = cg.x;
     let fw = fisher_vector_product(input.forward, &w, damping);
     let mut scale = (2.0 * config.kl_bound / (dot(&w, &fw) + 1e-8)).sqrt();

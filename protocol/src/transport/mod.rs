@@ -136,6 +136,8 @@ pub trait LearnerTransport {
     fn reply(&mut self, actor_id: u32, reply: WorkReply) -> Result<(), TransportError>;
 }
 
+pub mod iceoryx;
+
 /// Both ends over channels in one process.
 pub mod in_process {
     use std::collections::HashMap;

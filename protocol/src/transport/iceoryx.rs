@@ -1,0 +1,886 @@
+//! Both transport ends over iceoryx2 0.10 shared memory (architecture.md Section 3).
+//!
+//! Every service of a run lives under the iceoryx2 prefix `cops_<run_id>_`, and every service
+//! is created by [`open_services`] with explicit limits (iceoryx2's defaults are too small).
+//! The work exchange is two publish-subscribe services plus events, which a process can block
+//! on with a timeout (no busy polling):
+//!
+//! | service | payload | direction |
+//! |---|---|---|
+//! | `weights` | `[f32]` + [`WeightsHeader`], history 1, safe overflow | learner -> actors |
+//! | `trajectories` | `[u64]` words + [`BatchHeader`], backpressure with a timeout | actors -> learner |
+//! | `work_requests` | [`WorkRequestMessage`] | actors -> learner |
+//! | `work_answers` | [`WorkAnswerMessage`] (each actor keeps its own) | learner -> actors |
+//! | `wake_learner`, `wake_actors` | events | after every message |
+//!
+//! A batch is written in place into the loaned sample: its arrays sit at 8-byte aligned word
+//! offsets recorded in the header, and the learner reads them in place from the sample.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+
+use super::{
+    ActorTransport, BatchShape, LearnerEvent, LearnerTransport, ReceivedBatch, SlotBatchMut,
+    TransportError, Weights, WorkItem, WorkReply,
+};
+use crate::batch::{BatchMeta, SlotBatchView};
+
+/// The wire protocol's version; a peer with another one is refused.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// The header of a weights message: `n_candidates` parameter vectors of `n_params` floats.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("CopsWeightsHeader")]
+#[repr(C)]
+pub struct WeightsHeader {
+    pub protocol_version: u32,
+    pub n_candidates: u32,
+    pub spec_hash: u64,
+    pub policy_version: u64,
+    pub iteration: u64,
+    pub n_params: u64,
+}
+
+/// Which array of a batch a [`BatchHeader::offsets`] entry locates.
+#[derive(Clone, Copy, Debug)]
+enum Array {
+    Inputs = 0,
+    Actions = 1,
+    Rewards = 2,
+    Terminated = 3,
+    Truncated = 4,
+    BehaviourProbs = 5,
+    EpisodeStarts = 6,
+}
+
+/// The header of a trajectory batch; arrays start at the word offsets in `offsets`.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("CopsBatchHeader")]
+#[repr(C)]
+pub struct BatchHeader {
+    pub protocol_version: u32,
+    pub actor_id: u32,
+    pub spec_hash: u64,
+    pub policy_version: u64,
+    pub iteration: u64,
+    pub slot: u32,
+    pub input_dim: u32,
+    pub n_actions: u32,
+    pub reserved: u32,
+    pub n_steps: u64,
+    pub n_episodes: u64,
+    /// Word offsets of inputs, actions, rewards, terminated, truncated, behaviour
+    /// probabilities and episode starts.
+    pub offsets: [u64; 7],
+}
+
+/// An actor asks for work.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("CopsWorkRequest")]
+#[repr(C)]
+pub struct WorkRequestMessage {
+    pub protocol_version: u32,
+    pub actor_id: u32,
+    pub sequence: u64,
+}
+
+/// What a [`WorkAnswerMessage`] says.
+pub const ANSWER_WORK: u32 = 0;
+pub const ANSWER_WAIT: u32 = 1;
+pub const ANSWER_SHUTDOWN: u32 = 2;
+
+/// The learner answers one actor.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("CopsWorkAnswer")]
+#[repr(C)]
+pub struct WorkAnswerMessage {
+    pub protocol_version: u32,
+    pub actor_id: u32,
+    pub kind: u32,
+    pub slot: u32,
+    pub iteration: u64,
+    pub policy_version: u64,
+    pub copies: u32,
+    pub steps_per_copy: u32,
+    pub seed: u64,
+}
+
+/// The sizes every service of a run is created with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Limits {
+    /// Actor processes at most, restarts included at any one time.
+    pub max_actors: usize,
+    /// Floats in the largest weights message.
+    pub max_weights: usize,
+    /// Words (8 bytes) in the largest batch, a starting size (larger loans grow the segment).
+    pub initial_batch_words: usize,
+    /// How long an actor's send may wait for a full learner before it gives up.
+    pub backpressure_timeout: Duration,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_actors: 16,
+            max_weights: 1 << 20,
+            initial_batch_words: 1 << 18,
+            backpressure_timeout: Duration::from_secs(5),
+        }
+    }
+}
+
+fn fail(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> TransportError + '_ {
+    move |e| TransportError::Other(format!("iceoryx2 {what}: {e:?}"))
+}
+
+/// The iceoryx2 config of run `run_id`: its own prefix, so runs never see each other.
+pub fn run_config(run_id: &str) -> Result<Config, TransportError> {
+    let mut config = Config::default();
+    let prefix = format!("cops_{run_id}_");
+    config.global.prefix = FileName::new(prefix.as_bytes())
+        .map_err(|e| TransportError::Other(format!("run id `{run_id}` is not usable: {e:?}")))?;
+    Ok(config)
+}
+
+type PubSub<P, H> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, P, H>;
+type Event = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+/// Every service of a run, opened or created with the run's limits.
+pub struct Services {
+    pub node: Node<ipc::Service>,
+    pub weights: PubSub<[f32], WeightsHeader>,
+    pub trajectories: PubSub<[u64], BatchHeader>,
+    pub work_requests: PubSub<WorkRequestMessage, ()>,
+    pub work_answers: PubSub<WorkAnswerMessage, ()>,
+    pub wake_learner: Event,
+    pub wake_actors: Event,
+    pub limits: Limits,
+}
+
+/// Opens (or creates) every service of `run_id` for a node named `node_name`.
+pub fn open_services(
+    run_id: &str,
+    node_name: &str,
+    limits: Limits,
+) -> Result<Services, TransportError> {
+    let config = run_config(run_id)?;
+    let name = NodeName::new(node_name).map_err(|e| fail("node name")(&e))?;
+    let node = NodeBuilder::new()
+        .name(&name)
+        .config(&config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| fail("node")(&e))?;
+    let service_name = |s: &str| ServiceName::new(s).map_err(|e| fail("service name")(&e));
+    let actors = limits.max_actors;
+    // Each process has one node; the launcher's own node counts too.
+    let nodes = actors + 4;
+    let weights = node
+        .service_builder(&service_name("weights")?)
+        .publish_subscribe::<[f32]>()
+        .user_header::<WeightsHeader>()
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .max_publishers(1)
+        .max_subscribers(actors)
+        .max_nodes(nodes)
+        .open_or_create()
+        .map_err(|e| fail("weights service")(&e))?;
+    let trajectories = node
+        .service_builder(&service_name("trajectories")?)
+        .publish_subscribe::<[u64]>()
+        .user_header::<BatchHeader>()
+        .history_size(0)
+        .subscriber_max_buffer_size(actors.max(2) * 2)
+        .enable_safe_overflow(false)
+        .max_publishers(actors)
+        .max_subscribers(1)
+        .max_nodes(nodes)
+        .open_or_create()
+        .map_err(|e| fail("trajectories service")(&e))?;
+    let work_requests = node
+        .service_builder(&service_name("work_requests")?)
+        .publish_subscribe::<WorkRequestMessage>()
+        .history_size(0)
+        .subscriber_max_buffer_size(actors * 4)
+        .enable_safe_overflow(true)
+        .max_publishers(actors)
+        .max_subscribers(1)
+        .max_nodes(nodes)
+        .open_or_create()
+        .map_err(|e| fail("work request service")(&e))?;
+    let work_answers = node
+        .service_builder(&service_name("work_answers")?)
+        .publish_subscribe::<WorkAnswerMessage>()
+        .history_size(0)
+        .subscriber_max_buffer_size(actors * 4)
+        .enable_safe_overflow(true)
+        .max_publishers(1)
+        .max_subscribers(actors)
+        .max_nodes(nodes)
+        .open_or_create()
+        .map_err(|e| fail("work answer service")(&e))?;
+    let event = |name: &str| -> Result<Event, TransportError> {
+        node.service_builder(&service_name(name)?)
+            .event()
+            .max_notifiers(actors + 2)
+            .max_listeners(actors + 2)
+            .max_nodes(nodes)
+            .open_or_create()
+            .map_err(|e| fail("event service")(&e))
+    };
+    let wake_learner = event("wake_learner")?;
+    let wake_actors = event("wake_actors")?;
+    Ok(Services {
+        node,
+        weights,
+        trajectories,
+        work_requests,
+        work_answers,
+        wake_learner,
+        wake_actors,
+        limits,
+    })
+}
+
+/// Word layout of a batch of `shape`: each array starts on an 8-byte boundary.
+fn layout(shape: &BatchShape) -> ([u64; 7], usize) {
+    let words = |bytes: usize| bytes.div_ceil(8);
+    let n = shape.n_steps;
+    let sizes = [
+        words(n * shape.input_dim * 4),
+        words(n * 4),
+        words(n * 4),
+        words(n),
+        words(n),
+        words(n * 4),
+        words(shape.n_episodes * 4),
+    ];
+    let mut offsets = [0u64; 7];
+    let mut at = 0;
+    for (o, s) in offsets.iter_mut().zip(sizes) {
+        *o = at as u64;
+        at += s;
+    }
+    (offsets, at.max(1))
+}
+
+/// Splits the words of a batch into its arrays, mutably.
+fn arrays_mut<'a>(words: &'a mut [u64], header: &BatchHeader) -> SlotBatchMut<'a> {
+    let n = header.n_steps as usize;
+    let d = header.input_dim as usize;
+    let e = header.n_episodes as usize;
+    let o = header.offsets.map(|x| x as usize);
+    let (head, episode) = words.split_at_mut(o[Array::EpisodeStarts as usize]);
+    let (head, probs) = head.split_at_mut(o[Array::BehaviourProbs as usize]);
+    let (head, truncated) = head.split_at_mut(o[Array::Truncated as usize]);
+    let (head, terminated) = head.split_at_mut(o[Array::Terminated as usize]);
+    let (head, rewards) = head.split_at_mut(o[Array::Rewards as usize]);
+    let (inputs, actions) = head.split_at_mut(o[Array::Actions as usize]);
+    SlotBatchMut {
+        inputs: &mut bytemuck::cast_slice_mut::<u64, f32>(inputs)[..n * d],
+        actions: &mut bytemuck::cast_slice_mut::<u64, u32>(actions)[..n],
+        rewards: &mut bytemuck::cast_slice_mut::<u64, f32>(rewards)[..n],
+        terminated: &mut bytemuck::cast_slice_mut::<u64, u8>(terminated)[..n],
+        truncated: &mut bytemuck::cast_slice_mut::<u64, u8>(truncated)[..n],
+        behaviour_probs: &mut bytemuck::cast_slice_mut::<u64, f32>(probs)[..n],
+        episode_starts: &mut bytemuck::cast_slice_mut::<u64, u32>(episode)[..e],
+    }
+}
+
+/// A received batch, read in place from shared memory.
+pub struct IceoryxBatch {
+    sample: Sample<ipc::Service, [u64], BatchHeader>,
+}
+
+impl IceoryxBatch {
+    pub fn header(&self) -> &BatchHeader {
+        self.sample.user_header()
+    }
+}
+
+/// `words[start..]` reinterpreted, `len` elements, or empty when the header lies.
+fn region<T: bytemuck::Pod>(words: &[u64], start: u64, len: u64) -> &[T] {
+    let Some(tail) = words.get(start as usize..) else {
+        return &[];
+    };
+    let all: &[T] = bytemuck::cast_slice(tail);
+    all.get(..len as usize).unwrap_or(&[])
+}
+
+impl ReceivedBatch for IceoryxBatch {
+    fn view(&self) -> SlotBatchView<'_> {
+        let h = self.sample.user_header();
+        let w = self.sample.payload();
+        let n = h.n_steps;
+        let o = h.offsets;
+        // A header that does not fit its payload yields short arrays, which validation
+        // refuses with a "lengths" error: nothing out of bounds is ever read.
+        SlotBatchView {
+            meta: BatchMeta {
+                actor_id: h.actor_id,
+                policy_version: h.policy_version,
+                iteration: h.iteration,
+                slot: h.slot,
+            },
+            input_dim: h.input_dim as usize,
+            n_actions: h.n_actions as usize,
+            inputs: region(
+                w,
+                o[Array::Inputs as usize],
+                n.saturating_mul(u64::from(h.input_dim)),
+            ),
+            actions: region(w, o[Array::Actions as usize], n),
+            rewards: region(w, o[Array::Rewards as usize], n),
+            terminated: region(w, o[Array::Terminated as usize], n),
+            truncated: region(w, o[Array::Truncated as usize], n),
+            behaviour_probs: region(w, o[Array::BehaviourProbs as usize], n),
+            episode_starts: region(w, o[Array::EpisodeStarts as usize], h.n_episodes),
+        }
+    }
+}
+
+/// Waits on `listener` until `deadline`, draining what arrived; false once it has passed.
+fn wait_until(
+    listener: &Listener<ipc::Service>,
+    deadline: Instant,
+) -> Result<bool, TransportError> {
+    let now = Instant::now();
+    if now >= deadline {
+        return Ok(false);
+    }
+    listener
+        .timed_wait(|_| {}, deadline - now)
+        .map_err(|e| fail("wait")(&e))?;
+    Ok(true)
+}
+
+/// The learner's end over iceoryx2.
+pub struct IceoryxLearner {
+    services: Services,
+    spec_hash: u64,
+    weights: Publisher<ipc::Service, [f32], WeightsHeader>,
+    trajectories: Subscriber<ipc::Service, [u64], BatchHeader>,
+    requests: Subscriber<ipc::Service, WorkRequestMessage, ()>,
+    answers: Publisher<ipc::Service, WorkAnswerMessage, ()>,
+    wake_me: Listener<ipc::Service>,
+    wake_actors: Notifier<ipc::Service>,
+}
+
+impl IceoryxLearner {
+    /// The learner of run `run_id`; `spec_hash` goes into every weights message.
+    pub fn new(run_id: &str, limits: Limits, spec_hash: u64) -> Result<Self, TransportError> {
+        let services = open_services(run_id, "learner", limits)?;
+        let weights = services
+            .weights
+            .publisher_builder()
+            .initial_max_slice_len(limits.max_weights)
+            .create()
+            .map_err(|e| fail("weights publisher")(&e))?;
+        let trajectories = services
+            .trajectories
+            .subscriber_builder()
+            .create()
+            .map_err(|e| fail("trajectories subscriber")(&e))?;
+        let requests = services
+            .work_requests
+            .subscriber_builder()
+            .create()
+            .map_err(|e| fail("request subscriber")(&e))?;
+        let answers = services
+            .work_answers
+            .publisher_builder()
+            .create()
+            .map_err(|e| fail("answer publisher")(&e))?;
+        let wake_me = services
+            .wake_learner
+            .listener_builder()
+            .create()
+            .map_err(|e| fail("learner listener")(&e))?;
+        let wake_actors = services
+            .wake_actors
+            .notifier_builder()
+            .create()
+            .map_err(|e| fail("actor notifier")(&e))?;
+        Ok(Self {
+            services,
+            spec_hash,
+            weights,
+            trajectories,
+            requests,
+            answers,
+            wake_me,
+            wake_actors,
+        })
+    }
+
+    pub fn services(&self) -> &Services {
+        &self.services
+    }
+
+    fn notify_actors(&self) -> Result<(), TransportError> {
+        self.wake_actors
+            .notify()
+            .map(|_| ())
+            .map_err(|e| fail("notify actors")(&e))
+    }
+}
+
+impl LearnerTransport for IceoryxLearner {
+    type Batch = IceoryxBatch;
+
+    fn publish_weights(&mut self, weights: Weights) -> Result<(), TransportError> {
+        let mut sample = self
+            .weights
+            .loan_slice_uninit(weights.params.len())
+            .map_err(|e| fail("loan weights")(&e))?;
+        *sample.user_header_mut() = WeightsHeader {
+            protocol_version: PROTOCOL_VERSION,
+            n_candidates: 1,
+            spec_hash: self.spec_hash,
+            policy_version: weights.policy_version,
+            iteration: weights.iteration,
+            n_params: weights.params.len() as u64,
+        };
+        let sample = sample.write_from_slice(&weights.params);
+        sample.send().map_err(|e| fail("send weights")(&e))?;
+        self.notify_actors()
+    }
+
+    fn next_event(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<Option<LearnerEvent<IceoryxBatch>>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            // Late subscribers get the weights history only once the publisher looks.
+            self.weights
+                .update_connections()
+                .map_err(|e| fail("update connections")(&e))?;
+            if let Some(request) = self
+                .requests
+                .receive()
+                .map_err(|e| fail("receive request")(&e))?
+            {
+                if request.protocol_version == PROTOCOL_VERSION {
+                    return Ok(Some(LearnerEvent::WorkRequested {
+                        actor_id: request.actor_id,
+                    }));
+                }
+                tracing::warn!(
+                    "ignored a work request from actor {} with protocol version {}",
+                    request.actor_id,
+                    request.protocol_version
+                );
+                continue;
+            }
+            if let Some(sample) = self
+                .trajectories
+                .receive()
+                .map_err(|e| fail("receive batch")(&e))?
+            {
+                return Ok(Some(LearnerEvent::Batch(IceoryxBatch { sample })));
+            }
+            if !wait_until(&self.wake_me, deadline)? {
+                return Ok(None);
+            }
+        }
+    }
+
+    fn reply(&mut self, actor_id: u32, reply: WorkReply) -> Result<(), TransportError> {
+        let mut answer = WorkAnswerMessage {
+            protocol_version: PROTOCOL_VERSION,
+            actor_id,
+            ..WorkAnswerMessage::default()
+        };
+        match reply {
+            WorkReply::Wait => answer.kind = ANSWER_WAIT,
+            WorkReply::Shutdown => answer.kind = ANSWER_SHUTDOWN,
+            WorkReply::Work(item) => {
+                answer.kind = ANSWER_WORK;
+                answer.iteration = item.iteration;
+                answer.policy_version = item.policy_version;
+                answer.slot = item.slot;
+                answer.copies = item.copies;
+                answer.steps_per_copy = item.steps_per_copy;
+                answer.seed = item.seed;
+            }
+        }
+        self.answers
+            .send_copy(answer)
+            .map_err(|e| fail("send answer")(&e))?;
+        self.notify_actors()
+    }
+}
+
+/// An actor's end over iceoryx2.
+pub struct IceoryxActor {
+    services: Services,
+    actor_id: u32,
+    spec_hash: u64,
+    sequence: u64,
+    waiting: bool,
+    requests: Publisher<ipc::Service, WorkRequestMessage, ()>,
+    answers: Subscriber<ipc::Service, WorkAnswerMessage, ()>,
+    weights: Subscriber<ipc::Service, [f32], WeightsHeader>,
+    latest: Option<Weights>,
+    trajectories: Publisher<ipc::Service, [u64], BatchHeader>,
+    wake_learner: Notifier<ipc::Service>,
+    wake_me: Listener<ipc::Service>,
+}
+
+impl IceoryxActor {
+    /// Actor `actor_id` of run `run_id`; `spec_hash` goes into every batch it sends.
+    pub fn new(
+        run_id: &str,
+        actor_id: u32,
+        limits: Limits,
+        spec_hash: u64,
+    ) -> Result<Self, TransportError> {
+        let services = open_services(run_id, &format!("actor_{actor_id}"), limits)?;
+        let requests = services
+            .work_requests
+            .publisher_builder()
+            .create()
+            .map_err(|e| fail("request publisher")(&e))?;
+        let answers = services
+            .work_answers
+            .subscriber_builder()
+            .create()
+            .map_err(|e| fail("answer subscriber")(&e))?;
+        let weights = services
+            .weights
+            .subscriber_builder()
+            .create()
+            .map_err(|e| fail("weights subscriber")(&e))?;
+        let timeout = limits.backpressure_timeout;
+        let trajectories = services
+            .trajectories
+            .publisher_builder()
+            .initial_max_slice_len(limits.initial_batch_words)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            // A learner that stops reading must not hang an actor forever.
+            .set_backpressure_handler(move |info: &BackpressureInfo| {
+                if info.elapsed_time > timeout {
+                    BackpressureAction::DiscardDataAndFail
+                } else {
+                    BackpressureAction::Retry
+                }
+            })
+            .create()
+            .map_err(|e| fail("trajectories publisher")(&e))?;
+        let wake_learner = services
+            .wake_learner
+            .notifier_builder()
+            .create()
+            .map_err(|e| fail("learner notifier")(&e))?;
+        let wake_me = services
+            .wake_actors
+            .listener_builder()
+            .create()
+            .map_err(|e| fail("actor listener")(&e))?;
+        Ok(Self {
+            services,
+            actor_id,
+            spec_hash,
+            sequence: 0,
+            waiting: false,
+            requests,
+            answers,
+            weights,
+            latest: None,
+            trajectories,
+            wake_learner,
+            wake_me,
+        })
+    }
+
+    pub fn services(&self) -> &Services {
+        &self.services
+    }
+
+    fn notify_learner(&self) -> Result<(), TransportError> {
+        self.wake_learner
+            .notify()
+            .map(|_| ())
+            .map_err(|e| fail("notify learner")(&e))
+    }
+
+    /// The first answer addressed to this actor, if one has arrived.
+    fn my_answer(&mut self) -> Result<Option<WorkReply>, TransportError> {
+        while let Some(answer) = self
+            .answers
+            .receive()
+            .map_err(|e| fail("receive answer")(&e))?
+        {
+            let a = *answer;
+            if a.actor_id != self.actor_id || a.protocol_version != PROTOCOL_VERSION {
+                continue;
+            }
+            return Ok(Some(match a.kind {
+                ANSWER_WORK => WorkReply::Work(WorkItem {
+                    iteration: a.iteration,
+                    policy_version: a.policy_version,
+                    slot: a.slot,
+                    copies: a.copies,
+                    steps_per_copy: a.steps_per_copy,
+                    seed: a.seed,
+                }),
+                ANSWER_SHUTDOWN => WorkReply::Shutdown,
+                _ => WorkReply::Wait,
+            }));
+        }
+        Ok(None)
+    }
+
+    /// Takes in every weights message that arrived; keeps the newest.
+    fn drain_weights(&mut self) -> Result<(), TransportError> {
+        while let Some(sample) = self
+            .weights
+            .receive()
+            .map_err(|e| fail("receive weights")(&e))?
+        {
+            let h = *sample.user_header();
+            if h.protocol_version != PROTOCOL_VERSION || h.spec_hash != self.spec_hash {
+                return Err(TransportError::Other(format!(
+                    "weights of protocol {} / spec hash {:#x} do not match this actor's {} / {:#x}",
+                    h.protocol_version, h.spec_hash, PROTOCOL_VERSION, self.spec_hash
+                )));
+            }
+            self.latest = Some(Weights {
+                policy_version: h.policy_version,
+                iteration: h.iteration,
+                params: sample.payload().into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+impl ActorTransport for IceoryxActor {
+    fn request_work(&mut self, timeout: Duration) -> Result<Option<WorkReply>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        if !self.waiting {
+            self.sequence += 1;
+            self.requests
+                .send_copy(WorkRequestMessage {
+                    protocol_version: PROTOCOL_VERSION,
+                    actor_id: self.actor_id,
+                    sequence: self.sequence,
+                })
+                .map_err(|e| fail("send request")(&e))?;
+            self.notify_learner()?;
+            self.waiting = true;
+        }
+        loop {
+            if let Some(reply) = self.my_answer()? {
+                self.waiting = false;
+                return Ok(Some(reply));
+            }
+            if !wait_until(&self.wake_me, deadline)? {
+                return Ok(None);
+            }
+        }
+    }
+
+    fn wait_for_work(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        wait_until(&self.wake_me, Instant::now() + timeout).map(|_| ())
+    }
+
+    fn weights(
+        &mut self,
+        policy_version: u64,
+        timeout: Duration,
+    ) -> Result<Option<Weights>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            self.drain_weights()?;
+            if let Some(w) = &self.latest {
+                if w.policy_version == policy_version {
+                    return Ok(Some(w.clone()));
+                }
+                if w.policy_version > policy_version {
+                    // The answer is stale; the learner has moved on.
+                    return Ok(None);
+                }
+            }
+            if !wait_until(&self.wake_me, deadline)? {
+                return Ok(None);
+            }
+        }
+    }
+
+    fn send_batch_with(
+        &mut self,
+        shape: BatchShape,
+        fill: &mut dyn FnMut(SlotBatchMut<'_>),
+    ) -> Result<(), TransportError> {
+        let (offsets, words) = layout(&shape);
+        let header = BatchHeader {
+            protocol_version: PROTOCOL_VERSION,
+            actor_id: shape.meta.actor_id,
+            spec_hash: self.spec_hash,
+            policy_version: shape.meta.policy_version,
+            iteration: shape.meta.iteration,
+            slot: shape.meta.slot,
+            input_dim: shape.input_dim as u32,
+            n_actions: shape.n_actions as u32,
+            reserved: 0,
+            n_steps: shape.n_steps as u64,
+            n_episodes: shape.n_episodes as u64,
+            offsets,
+        };
+        let mut sample = self
+            .trajectories
+            .loan_slice(words)
+            .map_err(|e| fail("loan batch")(&e))?;
+        *sample.user_header_mut() = header;
+        fill(arrays_mut(sample.payload_mut(), &header));
+        sample.send().map_err(|e| fail("send batch")(&e))?;
+        self.notify_learner()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicU32, Ordering};
+
+    /// A run id no other test (or process) uses.
+    fn unique_run() -> String {
+        static NEXT: AtomicU32 = AtomicU32::new(0);
+        format!(
+            "t{}_{}",
+            std::process::id(),
+            NEXT.fetch_add(1, Ordering::Relaxed)
+        )
+    }
+
+    fn remove_run(run_id: &str) {
+        let prefix = format!("cops_{run_id}_");
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&prefix) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn work_weights_and_a_batch_cross_between_two_threads_through_shared_memory() {
+        let run = unique_run();
+        let limits = Limits {
+            max_actors: 2,
+            max_weights: 1024,
+            initial_batch_words: 1024,
+            backpressure_timeout: Duration::from_secs(2),
+        };
+        let mut learner = IceoryxLearner::new(&run, limits, 0xabc).unwrap();
+        let actor_run = run.clone();
+        let t = std::thread::spawn(move || {
+            let mut actor = IceoryxActor::new(&actor_run, 5, limits, 0xabc).unwrap();
+            let reply = loop {
+                if let Some(r) = actor.request_work(Duration::from_secs(10)).unwrap() {
+                    break r;
+                }
+            };
+            let WorkReply::Work(item) = reply else {
+                panic!("{reply:?}")
+            };
+            let w = actor
+                .weights(item.policy_version, Duration::from_secs(10))
+                .unwrap()
+                .unwrap();
+            let shape = BatchShape {
+                meta: BatchMeta {
+                    actor_id: 5,
+                    policy_version: w.policy_version,
+                    iteration: item.iteration,
+                    slot: item.slot,
+                },
+                input_dim: 3,
+                n_actions: 2,
+                n_steps: 2,
+                n_episodes: 1,
+            };
+            actor
+                .send_batch_with(shape, &mut |b| {
+                    b.inputs
+                        .copy_from_slice(&[w.params[0], 1.0, -1.0, 0.0, 0.5, 1.0]);
+                    b.actions.copy_from_slice(&[1, 0]);
+                    b.rewards.copy_from_slice(&[-1.0, 10.0]);
+                    b.terminated.copy_from_slice(&[0, 1]);
+                    b.behaviour_probs.copy_from_slice(&[0.5, 0.25]);
+                    b.episode_starts[0] = 0;
+                })
+                .unwrap();
+            let shutdown = loop {
+                if let Some(r) = actor.request_work(Duration::from_secs(10)).unwrap() {
+                    break r;
+                }
+            };
+            assert_eq!(shutdown, WorkReply::Shutdown);
+        });
+        let next = |l: &mut IceoryxLearner| loop {
+            if let Some(e) = l.next_event(Duration::from_secs(10)).unwrap() {
+                break e;
+            }
+        };
+        let LearnerEvent::WorkRequested { actor_id } = next(&mut learner) else {
+            panic!("a request first")
+        };
+        assert_eq!(actor_id, 5);
+        let item = WorkItem {
+            iteration: 2,
+            policy_version: 9,
+            slot: 3,
+            copies: 2,
+            steps_per_copy: 10,
+            seed: 1,
+        };
+        learner
+            .publish_weights(Weights {
+                policy_version: 9,
+                iteration: 2,
+                params: vec![0.75f32, 2.0].into(),
+            })
+            .unwrap();
+        learner.reply(5, WorkReply::Work(item)).unwrap();
+        let LearnerEvent::Batch(batch) = next(&mut learner) else {
+            panic!("then a batch")
+        };
+        let view = batch.view();
+        assert_eq!(view.validate(), Ok(()));
+        assert_eq!(
+            view.meta,
+            BatchMeta {
+                actor_id: 5,
+                policy_version: 9,
+                iteration: 2,
+                slot: 3
+            }
+        );
+        assert_eq!(view.inputs, &[0.75, 1.0, -1.0, 0.0, 0.5, 1.0]);
+        assert_eq!(view.rewards, &[-1.0, 10.0]);
+        assert_eq!(batch.header().spec_hash, 0xabc);
+        let LearnerEvent::WorkRequested { .. } = next(&mut learner) else {
+            panic!("a second request")
+        };
+        learner.reply(5, WorkReply::Shutdown).unwrap();
+        t.join().unwrap();
+        drop(batch);
+        drop(learner);
+        remove_run(&run);
+    }
+}

@@ -6,3 +6,4 @@
 
 mod cli;
 mod training;
+mod transport;

@@ -122,6 +122,9 @@ pub struct Limits {
     pub max_weights: usize,
     /// Words (8 bytes) in the largest batch, a starting size (larger loans grow the segment).
     pub initial_batch_words: usize,
+    /// Batches the learner may hold at once (read in place until the update is done): an
+    /// iteration's slots plus room for rejected and late ones.
+    pub max_held_batches: usize,
     /// How long an actor's send may wait for a full learner before it gives up.
     pub backpressure_timeout: Duration,
 }
@@ -132,6 +135,7 @@ impl Default for Limits {
             max_actors: 16,
             max_weights: 1 << 20,
             initial_batch_words: 1 << 18,
+            max_held_batches: 72,
             backpressure_timeout: Duration::from_secs(5),
         }
     }
@@ -202,6 +206,7 @@ pub fn open_services(
         .user_header::<BatchHeader>()
         .history_size(0)
         .subscriber_max_buffer_size(actors.max(2) * 2)
+        .subscriber_max_borrowed_samples(limits.max_held_batches)
         .enable_safe_overflow(false)
         .max_publishers(actors)
         .max_subscribers(1)
@@ -251,6 +256,35 @@ pub fn open_services(
         wake_actors,
         limits,
     })
+}
+
+/// Removes every file run `run_id` left in `/dev/shm` and `/tmp/iceoryx2` (iceoryx2 keeps a
+/// per-prefix management file by design), once no process of the run is alive. Returns how
+/// many files went.
+pub fn remove_run_files(run_id: &str) -> usize {
+    fn sweep(dir: &std::path::Path, prefix: &str, removed: &mut usize) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            let name = entry.file_name();
+            if path.is_dir() {
+                sweep(&path, prefix, removed);
+                // A node's directory holds only its own files; drop it once empty.
+                let _ = std::fs::remove_dir(&path);
+            } else if name.to_string_lossy().starts_with(prefix)
+                && std::fs::remove_file(&path).is_ok()
+            {
+                *removed += 1;
+            }
+        }
+    }
+    let prefix = format!("cops_{run_id}_");
+    let mut removed = 0;
+    sweep(std::path::Path::new("/dev/shm"), &prefix, &mut removed);
+    sweep(std::path::Path::new("/tmp/iceoryx2"), &prefix, &mut removed);
+    removed
 }
 
 /// Word layout of a batch of `shape`: each array starts on an 8-byte boundary.
@@ -766,24 +800,23 @@ mod tests {
         )
     }
 
-    fn remove_run(run_id: &str) {
-        let prefix = format!("cops_{run_id}_");
-        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-            for e in entries.flatten() {
-                if e.file_name().to_string_lossy().starts_with(&prefix) {
-                    let _ = std::fs::remove_file(e.path());
-                }
-            }
+    /// Removes the run's files when the test ends, passed or failed.
+    struct Cleanup(String);
+    impl Drop for Cleanup {
+        fn drop(&mut self) {
+            remove_run_files(&self.0);
         }
     }
 
     #[test]
     fn work_weights_and_a_batch_cross_between_two_threads_through_shared_memory() {
         let run = unique_run();
+        let _cleanup = Cleanup(run.clone());
         let limits = Limits {
             max_actors: 2,
             max_weights: 1024,
             initial_batch_words: 1024,
+            max_held_batches: 4,
             backpressure_timeout: Duration::from_secs(2),
         };
         let mut learner = IceoryxLearner::new(&run, limits, 0xabc).unwrap();
@@ -881,6 +914,16 @@ mod tests {
         t.join().unwrap();
         drop(batch);
         drop(learner);
-        remove_run(&run);
+        assert!(remove_run_files(&run) > 0, "the run left files to remove");
+        let leftovers = std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .filter(|e| {
+                e.file_name()
+                    .to_string_lossy()
+                    .starts_with(&format!("cops_{run}_"))
+            })
+            .count();
+        assert_eq!(leftovers, 0);
     }
 }

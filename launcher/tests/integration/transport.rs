@@ -1,0 +1,91 @@
+//! The same run over the iceoryx2 transport (actor threads with their own nodes) gives the
+//! same deterministic metrics as over the in-process transport.
+
+use std::time::Duration;
+
+use actor::runtime::{ActorTimeouts, run_actor};
+use actor::sampler::SlotSampler;
+use launcher::config::{Overrides, compose};
+use launcher::run::train_in_process;
+use learner::service::WorkQueue;
+use learner::{Algo, Learner};
+use protocol::Network;
+use protocol::transport::ReceivedBatch;
+use protocol::transport::iceoryx::{IceoryxActor, IceoryxLearner, Limits, remove_run_files};
+
+/// Removes the run's shared memory when the test ends, passed or failed.
+struct Cleanup(String);
+impl Drop for Cleanup {
+    fn drop(&mut self) {
+        remove_run_files(&self.0);
+    }
+}
+
+#[test]
+fn a_run_over_shared_memory_matches_the_in_process_run_bit_for_bit() {
+    let config = compose(&Overrides {
+        env: Some("fvrs-5-5-noise".into()),
+        algo: Some(Algo::CopsCg),
+        iterations: Some(3),
+        seed: Some(11),
+        ..Overrides::default()
+    })
+    .unwrap();
+    let dir = std::env::temp_dir().join(format!("cops-transport-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let expected: Vec<Vec<String>> = train_in_process(&config, &dir, 2, |_, _| {})
+        .unwrap()
+        .iter()
+        .map(|r| r.values())
+        .collect();
+    std::fs::remove_dir_all(&dir).unwrap();
+
+    let run_id = format!("e2e{}", std::process::id());
+    let _cleanup = Cleanup(run_id.clone());
+    let limits = Limits {
+        max_actors: 2,
+        ..Limits::default()
+    };
+    let env = actor::make_env(&config.env).unwrap();
+    let spec = actor::Env::spec(&env).clone();
+    let mut learner = Learner::new(
+        spec.clone(),
+        &config.network,
+        config.algorithm.clone(),
+        config.sampling.clone(),
+        config.run.seed,
+    )
+    .unwrap();
+    let mut transport = IceoryxLearner::new(&run_id, limits, 7).unwrap();
+    let actors: Vec<_> = (0..2u32)
+        .map(|id| {
+            let (env, network, run_id) = (env.clone(), config.network.clone(), run_id.clone());
+            let spec = spec.clone();
+            std::thread::spawn(move || {
+                let mut end = IceoryxActor::new(&run_id, id, limits, 7).unwrap();
+                let net = Network::new(&network, spec.input_dim, spec.n_actions).unwrap();
+                let mut sampler = SlotSampler::new(env, net);
+                run_actor(&mut end, &mut sampler, id, ActorTimeouts::default()).unwrap()
+            })
+        })
+        .collect();
+    let mut queue = WorkQueue::default();
+    let mut got = Vec::new();
+    for _ in 0..3 {
+        let batches = queue
+            .collect_iteration(&mut transport, &learner, Duration::from_millis(200))
+            .unwrap();
+        let views: Vec<_> = batches.iter().map(|b| b.view()).collect();
+        got.push(learner.step(&views).values());
+    }
+    queue
+        .shutdown(&mut transport, 2, Duration::from_secs(30))
+        .unwrap();
+    let reports: Vec<_> = actors.into_iter().map(|a| a.join().unwrap()).collect();
+    assert!(
+        reports.iter().all(|r| r.slots > 0),
+        "both actors worked: {reports:?}"
+    );
+    assert_eq!(got, expected);
+}

@@ -26,4 +26,4 @@ pub use batch::{BatchError, BatchMeta, SlotBatch, SlotBatchView};
 pub use draw::{Chance, Draw};
 pub use network::{Network, NetworkConfig};
 pub use seeding::{StreamRng, stream_rng};
-pub use spec::{EnvSpec, SpecError};
+pub use spec::{EnvSpec, SpecError, spec_hash};

@@ -62,6 +62,28 @@ impl EnvSpec {
     }
 }
 
+/// The fingerprint both sides check before they exchange weights and batches: the protocol
+/// version, the env's spec and the network's parameter layout, hashed (FNV-1a, 64 bits) over a
+/// canonical text. Equal hashes mean a weights vector means the same policy on both sides.
+pub fn spec_hash(spec: &EnvSpec, network: &crate::Network) -> u64 {
+    let mut text = format!(
+        "cops|{}|{}|{}|{}|{:?}|{:?}|{:?}",
+        crate::transport::iceoryx::PROTOCOL_VERSION,
+        spec.id,
+        spec.input_dim,
+        spec.n_actions,
+        spec.discount,
+        spec.horizon,
+        spec.reward_scale
+    );
+    for b in network.blocks() {
+        text.push_str(&format!("|{}@{}:{:?}", b.name, b.offset, b.shape));
+    }
+    text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, byte| {
+        (h ^ u64::from(byte)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -75,6 +97,22 @@ mod tests {
             horizon: Some(400),
             reward_scale: 1.0,
         }
+    }
+
+    #[test]
+    fn the_hash_changes_with_the_spec_and_the_network_and_nothing_else() {
+        use crate::network::{MlpConfig, NetworkConfig};
+        let mlp = crate::Network::new(&NetworkConfig::default(), 210, 4).unwrap();
+        let h = spec_hash(&pocman_like(), &mlp);
+        assert_eq!(h, spec_hash(&pocman_like(), &mlp.clone()));
+        let mut other = pocman_like();
+        other.discount = 0.95;
+        assert_ne!(h, spec_hash(&other, &mlp));
+        let wider = NetworkConfig::Mlp(MlpConfig {
+            hidden: vec![30, 31],
+        });
+        let wider = crate::Network::new(&wider, 210, 4).unwrap();
+        assert_ne!(h, spec_hash(&pocman_like(), &wider));
     }
 
     #[test]

@@ -28,9 +28,10 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
 use super::{
-    ActorTransport, BatchShape, LearnerEvent, LearnerTransport, ReceivedBatch, SlotBatchMut,
-    TransportError, Weights, WorkItem, WorkReply,
+    ActorTransport, BatchShape, LearnerEvent, LearnerTransport, ReceivedBatch, RunDescription,
+    SlotBatchMut, TransportError, Weights, WorkItem, WorkReply,
 };
+use crate::EnvSpec;
 use crate::batch::{BatchMeta, SlotBatchView};
 
 /// The wire protocol's version; a peer with another one is refused.
@@ -80,6 +81,78 @@ pub struct BatchHeader {
     /// Word offsets of inputs, actions, rewards, terminated, truncated, behaviour
     /// probabilities and episode starts.
     pub offsets: [u64; 7],
+}
+
+/// Bytes of an env id on the wire.
+pub const MAX_ENV_ID: usize = 64;
+
+/// An actor announces its environment.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("CopsSpec")]
+#[repr(C)]
+pub struct SpecMessage {
+    pub protocol_version: u32,
+    pub actor_id: u32,
+    pub input_dim: u64,
+    pub n_actions: u64,
+    pub discount: f64,
+    /// 0 means no cap.
+    pub horizon: u64,
+    pub reward_scale: f64,
+    pub id_len: u32,
+    pub reserved: u32,
+    pub id: [u8; MAX_ENV_ID],
+}
+
+impl SpecMessage {
+    fn encode(actor_id: u32, spec: &EnvSpec) -> Result<Self, TransportError> {
+        let bytes = spec.id.as_bytes();
+        if bytes.len() > MAX_ENV_ID {
+            return Err(TransportError::Other(format!(
+                "env id `{}` is longer than {MAX_ENV_ID} bytes",
+                spec.id
+            )));
+        }
+        let mut id = [0u8; MAX_ENV_ID];
+        id[..bytes.len()].copy_from_slice(bytes);
+        Ok(Self {
+            protocol_version: PROTOCOL_VERSION,
+            actor_id,
+            input_dim: spec.input_dim as u64,
+            n_actions: spec.n_actions as u64,
+            discount: spec.discount,
+            horizon: u64::from(spec.horizon.unwrap_or(0)),
+            reward_scale: spec.reward_scale,
+            id_len: bytes.len() as u32,
+            reserved: 0,
+            id,
+        })
+    }
+
+    fn decode(&self) -> Result<EnvSpec, String> {
+        let len = (self.id_len as usize).min(MAX_ENV_ID);
+        let id = std::str::from_utf8(&self.id[..len]).map_err(|_| "env id is not UTF-8")?;
+        let spec = EnvSpec {
+            id: id.to_string(),
+            input_dim: self.input_dim as usize,
+            n_actions: self.n_actions as usize,
+            discount: self.discount,
+            horizon: (self.horizon > 0).then_some(self.horizon.min(u64::from(u32::MAX)) as u32),
+            reward_scale: self.reward_scale,
+        };
+        spec.validate().map_err(|e| e.to_string())?;
+        Ok(spec)
+    }
+}
+
+/// The header of the run description (its payload: the description as TOML text).
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("CopsDescriptionHeader")]
+#[repr(C)]
+pub struct DescriptionHeader {
+    pub protocol_version: u32,
+    pub reserved: u32,
+    pub spec_hash: u64,
 }
 
 /// An actor asks for work.
@@ -167,6 +240,8 @@ pub struct Services {
     pub work_answers: PubSub<WorkAnswerMessage, ()>,
     pub wake_learner: Event,
     pub wake_actors: Event,
+    pub spec: PubSub<SpecMessage, ()>,
+    pub description: PubSub<[u8], DescriptionHeader>,
     pub limits: Limits,
 }
 
@@ -246,7 +321,32 @@ pub fn open_services(
     };
     let wake_learner = event("wake_learner")?;
     let wake_actors = event("wake_actors")?;
+    let spec = node
+        .service_builder(&service_name("spec")?)
+        .publish_subscribe::<SpecMessage>()
+        .history_size(1)
+        .subscriber_max_buffer_size(actors * 2)
+        .enable_safe_overflow(true)
+        .max_publishers(actors)
+        .max_subscribers(2)
+        .max_nodes(nodes)
+        .open_or_create()
+        .map_err(|e| fail("spec service")(&e))?;
+    let description = node
+        .service_builder(&service_name("description")?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<DescriptionHeader>()
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .max_publishers(1)
+        .max_subscribers(actors)
+        .max_nodes(nodes)
+        .open_or_create()
+        .map_err(|e| fail("description service")(&e))?;
     Ok(Services {
+        spec,
+        description,
         node,
         weights,
         trajectories,
@@ -384,7 +484,12 @@ impl ReceivedBatch for IceoryxBatch {
     }
 }
 
-/// Waits on `listener` until `deadline`, draining what arrived; false once it has passed.
+/// The longest a port sleeps before it looks after its connections again: a publisher with
+/// history delivers it to a subscriber that joined later only when it looks (pitfall P3).
+const TEND_INTERVAL: Duration = Duration::from_millis(100);
+
+/// Waits on `listener` until `deadline` (at most one [`TEND_INTERVAL`]), draining what
+/// arrived; false once the deadline has passed.
 fn wait_until(
     listener: &Listener<ipc::Service>,
     deadline: Instant,
@@ -394,7 +499,7 @@ fn wait_until(
         return Ok(false);
     }
     listener
-        .timed_wait(|_| {}, deadline - now)
+        .timed_wait(|_| {}, (deadline - now).min(TEND_INTERVAL))
         .map_err(|e| fail("wait")(&e))?;
     Ok(true)
 }
@@ -409,6 +514,8 @@ pub struct IceoryxLearner {
     answers: Publisher<ipc::Service, WorkAnswerMessage, ()>,
     wake_me: Listener<ipc::Service>,
     wake_actors: Notifier<ipc::Service>,
+    specs: Subscriber<ipc::Service, SpecMessage, ()>,
+    description: Publisher<ipc::Service, [u8], DescriptionHeader>,
 }
 
 impl IceoryxLearner {
@@ -446,7 +553,21 @@ impl IceoryxLearner {
             .notifier_builder()
             .create()
             .map_err(|e| fail("actor notifier")(&e))?;
+        let specs = services
+            .spec
+            .subscriber_builder()
+            .create()
+            .map_err(|e| fail("spec subscriber")(&e))?;
+        let description = services
+            .description
+            .publisher_builder()
+            .initial_max_slice_len(4096)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| fail("description publisher")(&e))?;
         Ok(Self {
+            specs,
+            description,
             services,
             spec_hash,
             weights,
@@ -460,6 +581,60 @@ impl IceoryxLearner {
 
     pub fn services(&self) -> &Services {
         &self.services
+    }
+
+    /// Waits up to `timeout` for an actor's spec: the first valid one is the run's env.
+    /// Malformed announcements are logged and skipped.
+    pub fn wait_spec(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<Option<(u32, EnvSpec)>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            while let Some(m) = self.specs.receive().map_err(|e| fail("receive spec")(&e))? {
+                if m.protocol_version != PROTOCOL_VERSION {
+                    tracing::warn!(
+                        "actor {} speaks protocol version {}, this learner {PROTOCOL_VERSION}",
+                        m.actor_id,
+                        m.protocol_version
+                    );
+                    continue;
+                }
+                match m.decode() {
+                    Ok(spec) => return Ok(Some((m.actor_id, spec))),
+                    Err(why) => tracing::warn!("actor {} announced a bad spec: {why}", m.actor_id),
+                }
+            }
+            if !wait_until(&self.wake_me, deadline)? {
+                return Ok(None);
+            }
+        }
+    }
+
+    /// Tells every actor, late ones included, which env and network the run uses; batches
+    /// and weights then carry `spec_hash`.
+    pub fn publish_description(
+        &mut self,
+        description: &RunDescription,
+        spec_hash: u64,
+    ) -> Result<(), TransportError> {
+        self.spec_hash = spec_hash;
+        let text = toml::to_string(description)
+            .map_err(|e| TransportError::Other(format!("describe the run: {e}")))?;
+        let mut sample = self
+            .description
+            .loan_slice_uninit(text.len())
+            .map_err(|e| fail("loan description")(&e))?;
+        *sample.user_header_mut() = DescriptionHeader {
+            protocol_version: PROTOCOL_VERSION,
+            reserved: 0,
+            spec_hash,
+        };
+        sample
+            .write_from_slice(text.as_bytes())
+            .send()
+            .map_err(|e| fail("send description")(&e))?;
+        self.notify_actors()
     }
 
     fn notify_actors(&self) -> Result<(), TransportError> {
@@ -499,6 +674,9 @@ impl LearnerTransport for IceoryxLearner {
         loop {
             // Late subscribers get the weights history only once the publisher looks.
             self.weights
+                .update_connections()
+                .map_err(|e| fail("update connections")(&e))?;
+            self.description
                 .update_connections()
                 .map_err(|e| fail("update connections")(&e))?;
             if let Some(request) = self
@@ -571,6 +749,8 @@ pub struct IceoryxActor {
     trajectories: Publisher<ipc::Service, [u64], BatchHeader>,
     wake_learner: Notifier<ipc::Service>,
     wake_me: Listener<ipc::Service>,
+    spec: Publisher<ipc::Service, SpecMessage, ()>,
+    description: Subscriber<ipc::Service, [u8], DescriptionHeader>,
 }
 
 impl IceoryxActor {
@@ -623,7 +803,19 @@ impl IceoryxActor {
             .listener_builder()
             .create()
             .map_err(|e| fail("actor listener")(&e))?;
+        let spec = services
+            .spec
+            .publisher_builder()
+            .create()
+            .map_err(|e| fail("spec publisher")(&e))?;
+        let description = services
+            .description
+            .subscriber_builder()
+            .create()
+            .map_err(|e| fail("description subscriber")(&e))?;
         Ok(Self {
+            spec,
+            description,
             services,
             actor_id,
             spec_hash,
@@ -641,6 +833,61 @@ impl IceoryxActor {
 
     pub fn services(&self) -> &Services {
         &self.services
+    }
+
+    /// Announces this actor's env on the `spec` service (history 1: a learner that starts
+    /// later still sees it).
+    pub fn announce(&mut self, spec: &EnvSpec) -> Result<(), TransportError> {
+        let message = SpecMessage::encode(self.actor_id, spec)?;
+        self.spec
+            .send_copy(message)
+            .map_err(|e| fail("send spec")(&e))?;
+        self.notify_learner()
+    }
+
+    /// Waits up to `timeout` for the learner's run description and its spec hash, which
+    /// this end then puts into every batch and checks on every weights message.
+    pub fn wait_description(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<Option<(RunDescription, u64)>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let mut latest = None;
+            while let Some(sample) = self
+                .description
+                .receive()
+                .map_err(|e| fail("receive description")(&e))?
+            {
+                latest = Some((*sample.user_header(), sample.payload().to_vec()));
+            }
+            self.tend()?;
+            if let Some((header, bytes)) = latest {
+                if header.protocol_version != PROTOCOL_VERSION {
+                    return Err(TransportError::Other(format!(
+                        "the learner speaks protocol version {}, this actor {PROTOCOL_VERSION}",
+                        header.protocol_version
+                    )));
+                }
+                let text = String::from_utf8(bytes)
+                    .map_err(|_| TransportError::Other("run description is not UTF-8".into()))?;
+                let description: RunDescription = toml::from_str(&text).map_err(|e| {
+                    TransportError::Other(format!("run description: {}", e.message()))
+                })?;
+                self.spec_hash = header.spec_hash;
+                return Ok(Some((description, header.spec_hash)));
+            }
+            if !wait_until(&self.wake_me, deadline)? {
+                return Ok(None);
+            }
+        }
+    }
+
+    /// Lets a learner that started after the announcement see it.
+    fn tend(&self) -> Result<(), TransportError> {
+        self.spec
+            .update_connections()
+            .map_err(|e| fail("update connections")(&e))
     }
 
     fn notify_learner(&self) -> Result<(), TransportError> {
@@ -717,6 +964,7 @@ impl ActorTransport for IceoryxActor {
             self.waiting = true;
         }
         loop {
+            self.tend()?;
             if let Some(reply) = self.my_answer()? {
                 self.waiting = false;
                 return Ok(Some(reply));
@@ -728,7 +976,18 @@ impl ActorTransport for IceoryxActor {
     }
 
     fn wait_for_work(&mut self, timeout: Duration) -> Result<(), TransportError> {
-        wait_until(&self.wake_me, Instant::now() + timeout).map(|_| ())
+        let deadline = Instant::now() + timeout;
+        while wait_until(&self.wake_me, deadline)? {
+            self.tend()?;
+            if self
+                .answers
+                .has_samples()
+                .map_err(|e| fail("answers")(&e))?
+            {
+                break;
+            }
+        }
+        Ok(())
     }
 
     fn weights(
@@ -738,6 +997,7 @@ impl ActorTransport for IceoryxActor {
     ) -> Result<Option<Weights>, TransportError> {
         let deadline = Instant::now() + timeout;
         loop {
+            self.tend()?;
             self.drain_weights()?;
             if let Some(w) = &self.latest {
                 if w.policy_version == policy_version {
@@ -808,6 +1068,64 @@ mod tests {
         }
     }
 
+    #[test]
+    fn an_actor_announces_its_spec_and_learns_the_network_from_the_learner() {
+        use crate::{Network, NetworkConfig, spec_hash};
+        let run = unique_run();
+        let _cleanup = Cleanup(run.clone());
+        let limits = Limits {
+            max_actors: 2,
+            ..Limits::default()
+        };
+        let spec = EnvSpec {
+            id: "custom:tiger".into(),
+            input_dim: 6,
+            n_actions: 3,
+            discount: 0.95,
+            horizon: None,
+            reward_scale: 1.0,
+        };
+        // The actor starts first: its announcement waits in the spec history until the
+        // learner shows up.
+        let (actor_run, actor_spec) = (run.clone(), spec.clone());
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let actor = std::thread::spawn(move || {
+            let mut actor = IceoryxActor::new(&actor_run, 1, limits, 0).unwrap();
+            actor.announce(&actor_spec).unwrap();
+            ready_tx.send(()).unwrap();
+            let got = loop {
+                if let Some(d) = actor.wait_description(Duration::from_secs(10)).unwrap() {
+                    break d;
+                }
+            };
+            let long = EnvSpec {
+                id: "x".repeat(65),
+                ..actor_spec
+            };
+            // An id too long for the wire is refused before anything is sent.
+            assert!(
+                actor
+                    .announce(&long)
+                    .unwrap_err()
+                    .to_string()
+                    .contains("longer than")
+            );
+            got
+        });
+        ready_rx.recv().unwrap();
+        let mut learner = IceoryxLearner::new(&run, limits, 0).unwrap();
+        let (from, adopted) = learner.wait_spec(Duration::from_secs(10)).unwrap().unwrap();
+        assert_eq!((from, &adopted), (1, &spec));
+        let network = NetworkConfig::default();
+        let hash = spec_hash(&adopted, &Network::new(&network, 6, 3).unwrap());
+        let description = RunDescription {
+            spec: adopted,
+            network,
+        };
+        learner.publish_description(&description, hash).unwrap();
+        let (got, got_hash) = actor.join().unwrap();
+        assert_eq!((got, got_hash), (description, hash));
+    }
     #[test]
     fn work_weights_and_a_batch_cross_between_two_threads_through_shared_memory() {
         let run = unique_run();
@@ -890,9 +1208,18 @@ mod tests {
             })
             .unwrap();
         learner.reply(5, WorkReply::Work(item)).unwrap();
-        let LearnerEvent::Batch(batch) = next(&mut learner) else {
-            panic!("then a batch")
-        };
+        // The batch and the actor's next request race; take both, in either order.
+        let (mut batch, mut asked_again) = (None, false);
+        while batch.is_none() || !asked_again {
+            match next(&mut learner) {
+                LearnerEvent::Batch(b) => batch = Some(b),
+                LearnerEvent::WorkRequested { actor_id } => {
+                    assert_eq!(actor_id, 5);
+                    asked_again = true;
+                }
+            }
+        }
+        let batch = batch.unwrap();
         let view = batch.view();
         assert_eq!(view.validate(), Ok(()));
         assert_eq!(
@@ -907,9 +1234,6 @@ mod tests {
         assert_eq!(view.inputs, &[0.75, 1.0, -1.0, 0.0, 0.5, 1.0]);
         assert_eq!(view.rewards, &[-1.0, 10.0]);
         assert_eq!(batch.header().spec_hash, 0xabc);
-        let LearnerEvent::WorkRequested { .. } = next(&mut learner) else {
-            panic!("a second request")
-        };
         learner.reply(5, WorkReply::Shutdown).unwrap();
         t.join().unwrap();
         drop(batch);

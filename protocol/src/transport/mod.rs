@@ -48,6 +48,15 @@ pub struct Weights {
     pub params: Arc<[f32]>,
 }
 
+/// What the learner tells every actor before any weights: the env it adopted and the network
+/// whose parameters the weights messages carry.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunDescription {
+    pub spec: crate::EnvSpec,
+    pub network: crate::NetworkConfig,
+}
+
 /// The size of a batch about to be written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct BatchShape {

@@ -18,6 +18,7 @@ pub mod rocksample;
 pub mod rollout;
 pub mod runtime;
 pub mod sampler;
+pub mod serve;
 pub mod vec_env;
 
 pub use env::{Env, EnvRng, EpisodeClock, Step};

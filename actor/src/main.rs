@@ -1,4 +1,5 @@
-//! `actor`: inspect an environment or roll out a baseline policy in it.
+//! `actor`: serve a run (`actor --run-id R --actor-id N --env ID`), inspect an environment,
+//! or roll out a baseline policy in it.
 //!
 //! Exit codes: 0 success, 2 bad input (an unknown env id, a bad option or flag), 1 anything
 //! else.
@@ -11,10 +12,36 @@ use clap::{Parser, Subcommand};
 use serde::Serialize;
 
 #[derive(Parser)]
-#[command(name = "actor", version, about = "Steps the COPS environments.")]
+#[command(
+    name = "actor",
+    version,
+    about = "Steps the COPS environments.",
+    args_conflicts_with_subcommands = true
+)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    serve: ServeArgs,
+}
+
+/// Without a subcommand: serve run `--run-id` as actor `--actor-id`.
+#[derive(clap::Args)]
+struct ServeArgs {
+    /// The run to serve (its learner and actors find each other by it).
+    #[arg(long, value_name = "ID")]
+    run_id: Option<String>,
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    actor_id: u32,
+    /// Environment id.
+    #[arg(long, value_name = "ID")]
+    env: Option<String>,
+    /// Sets an environment option (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    options: Vec<String>,
+    /// Seconds to wait for the learner.
+    #[arg(long, default_value_t = 600)]
+    learner_wait_s: u64,
 }
 
 #[derive(clap::Args)]
@@ -107,7 +134,33 @@ struct InfoReport<'a> {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {
+    let Some(command) = cli.command else {
+        let a = cli.serve;
+        let (Some(run_id), Some(env)) = (a.run_id, a.env) else {
+            return Err(UsageError(
+                "give --run-id ID --env ID to serve a run, or a subcommand (info, rollout)".into(),
+            )
+            .into());
+        };
+        let env = build_env(
+            &EnvArgs {
+                env,
+                options: a.options,
+            },
+            None,
+        )?;
+        let options = actor::serve::ServeOptions {
+            learner_wait: std::time::Duration::from_secs(a.learner_wait_s),
+            ..Default::default()
+        };
+        let report = actor::serve::serve(env, &run_id, a.actor_id, options)?;
+        eprintln!(
+            "actor {} of run {run_id}: {} slots, {} steps",
+            a.actor_id, report.slots, report.steps
+        );
+        return Ok(());
+    };
+    match command {
         Command::Info { env, json } => {
             let env = build_env(&env, None)?;
             let spec = env.spec();
@@ -180,6 +233,7 @@ fn horizon_text(horizon: u32) -> String {
 }
 
 fn main() -> ExitCode {
+    protocol::transport::iceoryx::quiet_logs();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) if !e.use_stderr() => {

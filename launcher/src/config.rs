@@ -8,26 +8,10 @@
 use std::path::Path;
 
 use actor::EnvConfig;
+pub use learner::config::RunSection;
 use learner::{Algo, AlgorithmConfig, SamplingConfig};
 use protocol::NetworkConfig;
 use serde::{Deserialize, Serialize};
-
-/// `[run]`: how long and from which seed.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RunSection {
-    pub iterations: u64,
-    pub seed: u64,
-}
-
-impl Default for RunSection {
-    fn default() -> Self {
-        Self {
-            iterations: 100,
-            seed: 0,
-        }
-    }
-}
 
 /// Everything a run needs, section by section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -2,6 +2,23 @@
 
 use serde::{Deserialize, Serialize};
 
+/// `[run]`: how long and from which seed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    pub iterations: u64,
+    pub seed: u64,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            iterations: 100,
+            seed: 0,
+        }
+    }
+}
+
 /// Which update the learner runs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

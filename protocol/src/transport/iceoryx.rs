@@ -218,6 +218,12 @@ fn fail(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> TransportError + '_ {
     move |e| TransportError::Other(format!("iceoryx2 {what}: {e:?}"))
 }
 
+/// Keeps iceoryx2's own log to errors (its warnings dump large debug structs), unless
+/// `IOX2_LOG_LEVEL` asks for more. Binaries call it once at start.
+pub fn quiet_logs() {
+    set_log_level_from_env_or(LogLevel::Error);
+}
+
 /// The iceoryx2 config of run `run_id`: its own prefix, so runs never see each other.
 pub fn run_config(run_id: &str) -> Result<Config, TransportError> {
     let mut config = Config::default();

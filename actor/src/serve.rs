@@ -1,0 +1,110 @@
+//! Serving a run: what an actor process does, built-in or a user's own.
+//!
+//! ```text
+//! announce the env's spec  ->  wait for the learner's run description (env + network)
+//!   -> check the spec and the spec hash  ->  ask for work, sample, send, until shutdown
+//! ```
+//!
+//! A custom actor needs only an [`Env`]: `actor::serve::serve(my_env, run_id, actor_id,
+//! ServeOptions::default())`.
+
+use std::time::{Duration, Instant};
+
+use protocol::transport::TransportError;
+use protocol::transport::iceoryx::{IceoryxActor, Limits};
+use protocol::{Network, spec_hash};
+
+use crate::env::Env;
+use crate::runtime::{ActorReport, ActorTimeouts, run_actor};
+use crate::sampler::SlotSampler;
+
+/// How long to wait for a learner, and the run's transport limits.
+#[derive(Clone, Copy, Debug)]
+pub struct ServeOptions {
+    /// How long to wait for the learner's run description before giving up.
+    pub learner_wait: Duration,
+    pub limits: Limits,
+    pub timeouts: ActorTimeouts,
+}
+
+impl Default for ServeOptions {
+    fn default() -> Self {
+        Self {
+            learner_wait: Duration::from_secs(600),
+            limits: Limits::default(),
+            timeouts: ActorTimeouts::default(),
+        }
+    }
+}
+
+/// Why an actor stopped serving.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error("no learner described run `{run_id}` within {seconds} s")]
+    NoLearner { run_id: String, seconds: u64 },
+    #[error(
+        "the learner of this run uses env `{theirs}` (input {their_dim}, {their_actions} actions); this actor's is `{ours}` (input {our_dim}, {our_actions} actions)"
+    )]
+    SpecMismatch {
+        theirs: String,
+        their_dim: usize,
+        their_actions: usize,
+        ours: String,
+        our_dim: usize,
+        our_actions: usize,
+    },
+    #[error("the learner's network does not fit this env: {0}")]
+    Network(String),
+    #[error("spec hash {theirs:#x} of the learner differs from this actor's {ours:#x}")]
+    HashMismatch { theirs: u64, ours: u64 },
+}
+
+/// Serves run `run_id` as actor `actor_id` with copies of `env`, until the learner says stop.
+pub fn serve<E: Env + Clone>(
+    env: E,
+    run_id: &str,
+    actor_id: u32,
+    options: ServeOptions,
+) -> Result<ActorReport, ServeError> {
+    let spec = env.spec().clone();
+    let mut end = IceoryxActor::new(run_id, actor_id, options.limits, 0)?;
+    end.announce(&spec)?;
+    let started = Instant::now();
+    let (description, hash) = loop {
+        if let Some(d) = end.wait_description(Duration::from_secs(1))? {
+            break d;
+        }
+        if started.elapsed() > options.learner_wait {
+            return Err(ServeError::NoLearner {
+                run_id: run_id.to_string(),
+                seconds: options.learner_wait.as_secs(),
+            });
+        }
+    };
+    if description.spec != spec {
+        let theirs = &description.spec;
+        return Err(ServeError::SpecMismatch {
+            theirs: theirs.id.clone(),
+            their_dim: theirs.input_dim,
+            their_actions: theirs.n_actions,
+            ours: spec.id.clone(),
+            our_dim: spec.input_dim,
+            our_actions: spec.n_actions,
+        });
+    }
+    let network = Network::new(&description.network, spec.input_dim, spec.n_actions)
+        .map_err(|e| ServeError::Network(e.to_string()))?;
+    let ours = spec_hash(&spec, &network);
+    if ours != hash {
+        return Err(ServeError::HashMismatch { theirs: hash, ours });
+    }
+    let mut sampler = SlotSampler::new(env, network);
+    Ok(run_actor(
+        &mut end,
+        &mut sampler,
+        actor_id,
+        options.timeouts,
+    )?)
+}

@@ -3,7 +3,7 @@
 //! transport, so the in-process mode and the multi-process mode run the same code.
 
 use std::collections::VecDeque;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use protocol::transport::{
     LearnerEvent, LearnerTransport, ReceivedBatch, TransportError, Weights, WorkItem, WorkReply,
@@ -18,11 +18,22 @@ pub struct ServiceCounters {
     pub slot_retries: u64,
 }
 
+/// How long a slot may stay with an actor before it is handed to another (a crashed actor
+/// never answers; its slot simply goes back to the queue).
+pub const DEFAULT_LEASE: Duration = Duration::from_secs(30);
+
 /// Work requests held until there is work, across iterations.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct WorkQueue {
     waiting: VecDeque<u32>,
+    lease: Duration,
     pub counters: ServiceCounters,
+}
+
+impl Default for WorkQueue {
+    fn default() -> Self {
+        Self::with_lease(DEFAULT_LEASE)
+    }
 }
 
 /// A slot whose batches failed on this many distinct actors aborts the run: its seed is
@@ -50,6 +61,15 @@ pub enum ServiceError {
 }
 
 impl WorkQueue {
+    /// A queue whose slots go back to the queue after `lease` without a batch.
+    pub fn with_lease(lease: Duration) -> Self {
+        Self {
+            waiting: VecDeque::new(),
+            lease,
+            counters: ServiceCounters::default(),
+        }
+    }
+
     /// Records a request; an actor that asks again while waiting is not queued twice.
     fn ask(&mut self, actor_id: u32) {
         if !self.waiting.contains(&actor_id) {
@@ -86,13 +106,31 @@ impl WorkQueue {
         let mut received: Vec<Option<T::Batch>> = (0..slots).map(|_| None).collect();
         let mut outstanding = slots;
         let mut failures: Vec<Vec<u32>> = vec![Vec::new(); slots];
+        let mut leased: Vec<Option<Instant>> = vec![None; slots];
         while outstanding > 0 {
+            // Slots whose actor went quiet go back to the queue; a late batch from it is
+            // still welcome if it comes first (a slot's content is fixed by its seed).
+            for slot in 0..slots {
+                if received[slot].is_none()
+                    && leased[slot].is_some_and(|since| since.elapsed() > self.lease)
+                {
+                    tracing::warn!("iteration {iteration} slot {slot}: lease expired, re-queued");
+                    leased[slot] = None;
+                    self.counters.slot_retries += 1;
+                    queue.push_back(slot as u32);
+                }
+            }
             while let (Some(_), Some(_)) = (queue.front(), self.waiting.front()) {
                 let (slot, actor) = (
                     queue.pop_front().unwrap(),
                     self.waiting.pop_front().unwrap(),
                 );
-                transport.reply(actor, WorkReply::Work(item(slot)))?;
+                match transport.reply(actor, WorkReply::Work(item(slot))) {
+                    Ok(()) => leased[slot as usize] = Some(Instant::now()),
+                    // The actor went away after asking: the slot waits for someone else.
+                    Err(TransportError::Disconnected(_)) => queue.push_front(slot),
+                    Err(e) => return Err(e.into()),
+                }
             }
             match transport.next_event(poll)? {
                 None => {}
@@ -146,6 +184,7 @@ impl WorkQueue {
                                     why,
                                 });
                             }
+                            leased[slot] = None;
                             queue.push_back(meta.slot);
                         }
                     }

@@ -89,3 +89,72 @@ fn a_run_over_shared_memory_matches_the_in_process_run_bit_for_bit() {
     );
     assert_eq!(got, expected);
 }
+
+#[test]
+fn a_slot_taken_by_an_actor_that_dies_is_run_again_and_the_metrics_do_not_change() {
+    use protocol::transport::ActorTransport;
+    use protocol::transport::in_process::InProcessLearner;
+    let config = compose(&Overrides {
+        env: Some("fvrs-5-5-full".into()),
+        algo: Some(Algo::Trpo),
+        iterations: Some(2),
+        seed: Some(5),
+        ..Overrides::default()
+    })
+    .unwrap();
+    let dir = std::env::temp_dir().join(format!("cops-lease-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let expected: Vec<Vec<String>> = train_in_process(&config, &dir, 1, |_, _| {})
+        .unwrap()
+        .iter()
+        .map(|r| r.values())
+        .collect();
+    std::fs::remove_dir_all(&dir).unwrap();
+
+    let env = actor::make_env(&config.env).unwrap();
+    let spec = actor::Env::spec(&env).clone();
+    let mut learner = Learner::new(
+        spec.clone(),
+        &config.network,
+        config.algorithm.clone(),
+        config.sampling.clone(),
+        config.run.seed,
+    )
+    .unwrap();
+    let mut transport = InProcessLearner::new();
+    // Actor 9 takes a slot and dies without a word.
+    let mut doomed = transport.connect(9);
+    let crash = std::thread::spawn(move || {
+        let reply = doomed.request_work(Duration::from_secs(10)).unwrap();
+        assert!(matches!(
+            reply,
+            Some(protocol::transport::WorkReply::Work(_))
+        ));
+    });
+    let mut good = transport.connect(0);
+    let network = Network::new(&config.network, spec.input_dim, spec.n_actions).unwrap();
+    let mut sampler = SlotSampler::new(env.clone(), network);
+    let worker = std::thread::spawn(move || {
+        run_actor(&mut good, &mut sampler, 0, ActorTimeouts::default()).unwrap()
+    });
+    let mut queue = WorkQueue::with_lease(Duration::from_millis(300));
+    let mut got = Vec::new();
+    for _ in 0..2 {
+        let batches = queue
+            .collect_iteration(&mut transport, &learner, Duration::from_millis(50))
+            .unwrap();
+        let views: Vec<_> = batches.iter().map(|b| b.view()).collect();
+        got.push(learner.step(&views).values());
+    }
+    queue
+        .shutdown(&mut transport, 1, Duration::from_secs(30))
+        .unwrap();
+    worker.join().unwrap();
+    crash.join().unwrap();
+    assert!(
+        queue.counters.slot_retries >= 1,
+        "the dead actor's slot was re-queued"
+    );
+    assert_eq!(got, expected);
+}

@@ -33,9 +33,12 @@ struct ServeArgs {
     run_id: Option<String>,
     #[arg(long, value_name = "N", default_value_t = 0)]
     actor_id: u32,
-    /// Environment id.
+    /// Environment id (or take the `[env]` section of --config).
     #[arg(long, value_name = "ID")]
     env: Option<String>,
+    /// A run config whose `[env]` section describes the environment.
+    #[arg(long, value_name = "FILE")]
+    config: Option<std::path::PathBuf>,
     /// Sets an environment option (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     options: Vec<String>,
@@ -122,6 +125,40 @@ fn build_env(args: &EnvArgs, horizon: Option<u32>) -> Result<AnyEnv, UsageError>
     make_env(&config).map_err(|e| UsageError(e.to_string()))
 }
 
+/// The env of a run config's `[env]` section, with `--set` options on top.
+fn env_from_config(path: &std::path::Path, options: &[String]) -> Result<AnyEnv, UsageError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| UsageError(format!("--config {}: {e}", path.display())))?;
+    let table: toml::Table = toml::from_str(&text).map_err(|e| {
+        UsageError(format!(
+            "--config {}: {}",
+            path.display(),
+            e.message().trim()
+        ))
+    })?;
+    let env = table
+        .get("env")
+        .and_then(|v| v.as_table())
+        .ok_or_else(|| UsageError(format!("--config {}: no [env] section", path.display())))?;
+    let id = env
+        .get("id")
+        .and_then(|v| v.as_str())
+        .ok_or_else(|| UsageError(format!("--config {}: [env] has no id", path.display())))?;
+    let mut sets: Vec<String> = env
+        .iter()
+        .filter(|(k, _)| k.as_str() != "id")
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect();
+    sets.extend(options.iter().cloned());
+    build_env(
+        &EnvArgs {
+            env: id.to_string(),
+            options: sets,
+        },
+        None,
+    )
+}
+
 #[derive(Serialize)]
 struct InfoReport<'a> {
     env: &'a str,
@@ -136,19 +173,23 @@ struct InfoReport<'a> {
 fn run(cli: Cli) -> anyhow::Result<()> {
     let Some(command) = cli.command else {
         let a = cli.serve;
-        let (Some(run_id), Some(env)) = (a.run_id, a.env) else {
+        let Some(run_id) = a.run_id else {
             return Err(UsageError(
                 "give --run-id ID --env ID to serve a run, or a subcommand (info, rollout)".into(),
             )
             .into());
         };
-        let env = build_env(
-            &EnvArgs {
-                env,
-                options: a.options,
-            },
-            None,
-        )?;
+        let env = match (a.env, &a.config) {
+            (Some(env), _) => build_env(
+                &EnvArgs {
+                    env,
+                    options: a.options,
+                },
+                None,
+            )?,
+            (None, Some(path)) => env_from_config(path, &a.options)?,
+            (None, None) => return Err(UsageError("give --env ID or --config FILE".into()).into()),
+        };
         let options = actor::serve::ServeOptions {
             learner_wait: std::time::Duration::from_secs(a.learner_wait_s),
             ..Default::default()

@@ -5,6 +5,9 @@
 //! * [`run`]: the run directory and the single-process training path (`--actors 0`), in
 //!   which actor threads and the learner talk over the in-process transport exactly as the
 //!   processes of the distributed mode do.
+//! * [`processes`]: the distributed mode (`--actors N`): learner and actor child processes,
+//!   supervised.
 
 pub mod config;
+pub mod processes;
 pub mod run;

@@ -36,6 +36,9 @@ struct Cli {
     /// Overrides a config key, e.g. `--set algorithm.kl_bound=0.02` (repeatable).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     sets: Vec<String>,
+    /// A user's own actor binary, called with `--run-id ID --actor-id N --config FILE`.
+    #[arg(long, value_name = "PATH")]
+    actor_cmd: Option<PathBuf>,
     /// Where the run's files go (default `runs/<env>__<algo>__s<seed>__<time>`).
     #[arg(long, value_name = "DIR")]
     run_dir: Option<PathBuf>,
@@ -58,12 +61,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         overrides = overrides.with_config_file(path)?;
     }
     let config = compose(&overrides)?;
-    if cli.actors > 0 {
-        return Err(ConfigError(
-            "--actors N > 0 (separate actor processes) is not available yet; use --actors 0".into(),
-        )
-        .into());
-    }
+
     let dir = cli
         .run_dir
         .clone()
@@ -77,6 +75,27 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         config.run.seed,
         config.run.iterations
     );
+    if cli.actors > 0 || cli.actor_cmd.is_some() {
+        let run_id = launcher::processes::new_run_id();
+        let actors = cli.actors.max(1);
+        println!("run id {run_id}: learner and {actors} actor processes");
+        let report =
+            launcher::processes::run_processes(&dir, &run_id, actors, cli.actor_cmd.as_deref())?;
+        if !report.learner.success() {
+            anyhow::bail!(
+                "the learner exited ({}); see {}",
+                report.learner,
+                dir.join("learner.log").display()
+            );
+        }
+        println!(
+            "metrics in {} (actor processes {:?}, restarts {})",
+            dir.join("metrics.csv").display(),
+            report.actor_pids,
+            report.actor_restarts
+        );
+        return Ok(());
+    }
     let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
     train_in_process(&config, &dir, threads, |m, d| {
         println!(

@@ -42,6 +42,9 @@ struct Cli {
     iterations: Option<u64>,
     #[arg(long)]
     seed: Option<u64>,
+    /// How many actors to tell to stop at the end (by default everyone who asks within 3 s).
+    #[arg(long, value_name = "N")]
+    expect_actors: Option<usize>,
     /// Seconds to wait for the first actor.
     #[arg(long, default_value_t = 600)]
     actor_wait_s: u64,
@@ -182,7 +185,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         );
     }
     // Every actor that asks within the grace period is told to stop.
-    queue.shutdown(&mut transport, usize::MAX, Duration::from_secs(3))?;
+    match cli.expect_actors {
+        Some(n) => queue.shutdown(&mut transport, n, Duration::from_secs(30))?,
+        None => queue.shutdown(&mut transport, usize::MAX, Duration::from_secs(3))?,
+    }
     drop(transport);
     remove_run_files(&cli.run_id);
     Ok(())

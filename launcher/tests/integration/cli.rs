@@ -97,3 +97,54 @@ fn bad_input_is_a_one_line_error_with_exit_code_2() {
     );
     std::fs::remove_file(&bad).unwrap();
 }
+
+#[test]
+fn two_actor_processes_train_pocman_and_the_metrics_match_the_single_process_run() {
+    let dirs: Vec<_> = ["0", "2", "3"]
+        .iter()
+        .map(|n| tempdir(&format!("actors{n}")))
+        .collect();
+    for (n, dir) in ["0", "2", "3"].iter().zip(&dirs) {
+        let out = launcher(&[
+            "--actors",
+            n,
+            "--env",
+            "pocman",
+            "--iterations",
+            "3",
+            "--seed",
+            "6",
+            "--set",
+            "sampling.steps_per_iteration=3000",
+            "--run-dir",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "--actors {n}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let deterministic = |dir: &std::path::Path| -> Vec<String> {
+        std::fs::read_to_string(dir.join("metrics.csv"))
+            .unwrap()
+            .lines()
+            .map(|l| l.split(',').take(17).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    let single = deterministic(&dirs[0]);
+    assert_eq!(single.len(), 4);
+    assert_eq!(single, deterministic(&dirs[1]), "--actors 2");
+    assert_eq!(single, deterministic(&dirs[2]), "--actors 3");
+    // The actors ran as separate processes, each with its log.
+    for id in 0..2 {
+        let log = std::fs::read_to_string(dirs[1].join(format!("actor-{id}.log"))).unwrap();
+        assert!(
+            log.contains(&format!("actor {id} of run")) && log.contains("slots"),
+            "{log}"
+        );
+    }
+    for dir in dirs {
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}

@@ -14,6 +14,9 @@ use crate::sampler::SlotSampler;
 pub struct ActorTimeouts {
     pub work: Duration,
     pub weights: Duration,
+    /// With no answer from the learner for this long, the actor gives up (the learner is
+    /// gone, or its launcher died): orphaned actors must not run forever.
+    pub learner_silence: Duration,
 }
 
 impl Default for ActorTimeouts {
@@ -21,6 +24,7 @@ impl Default for ActorTimeouts {
         Self {
             work: Duration::from_millis(500),
             weights: Duration::from_millis(500),
+            learner_silence: Duration::from_secs(120),
         }
     }
 }
@@ -40,8 +44,18 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
     timeouts: ActorTimeouts,
 ) -> Result<ActorReport, TransportError> {
     let mut report = ActorReport::default();
+    let mut last_word = std::time::Instant::now();
     loop {
-        let item = match transport.request_work(timeouts.work)? {
+        let answer = transport.request_work(timeouts.work)?;
+        if answer.is_some() {
+            last_word = std::time::Instant::now();
+        } else if last_word.elapsed() > timeouts.learner_silence {
+            return Err(TransportError::Disconnected(format!(
+                "no answer from the learner for {} s",
+                timeouts.learner_silence.as_secs()
+            )));
+        }
+        let item = match answer {
             None => continue,
             Some(WorkReply::Wait) => {
                 transport.wait_for_work(timeouts.work)?;
@@ -52,9 +66,16 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
         };
         if sampler.policy_version() != Some(item.policy_version) {
             // A slot starts only once the weights it names are here.
+            let asked = std::time::Instant::now();
             let weights = loop {
                 if let Some(w) = transport.weights(item.policy_version, timeouts.weights)? {
                     break w;
+                }
+                if asked.elapsed() > timeouts.learner_silence {
+                    return Err(TransportError::Disconnected(format!(
+                        "weights version {} never came",
+                        item.policy_version
+                    )));
                 }
             };
             sampler.set_weights(&weights);

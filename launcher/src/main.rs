@@ -10,6 +10,15 @@ use launcher::config::{ConfigError, Overrides, compose};
 use launcher::run::{create_run_dir, default_run_dir, train_in_process};
 use learner::Algo;
 
+/// `println!` that ignores a closed stdout (a pipe whose reader went away must not kill
+/// the process mid-run).
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 #[derive(Parser)]
 #[command(
     name = "launcher",
@@ -67,7 +76,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| default_run_dir(&config));
     create_run_dir(&dir, &config)?;
-    println!(
+    say!(
         "run {}  env {}  algo {}  seed {}  iterations {}",
         dir.display(),
         config.env.id,
@@ -78,7 +87,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     if cli.actors > 0 || cli.actor_cmd.is_some() {
         let run_id = launcher::processes::new_run_id();
         let actors = cli.actors.max(1);
-        println!("run id {run_id}: learner and {actors} actor processes");
+        say!("run id {run_id}: learner and {actors} actor processes");
         let report =
             launcher::processes::run_processes(&dir, &run_id, actors, cli.actor_cmd.as_deref())?;
         if !report.learner.success() {
@@ -88,7 +97,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 dir.join("learner.log").display()
             );
         }
-        println!(
+        say!(
             "metrics in {} (actor processes {:?}, restarts {})",
             dir.join("metrics.csv").display(),
             report.actor_pids,
@@ -98,7 +107,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
     let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
     train_in_process(&config, &dir, threads, |m, d| {
-        println!(
+        say!(
             "iter {:>4}  steps {:>9}  return {:>9.4}  disc {:>8.4}  entropy {:.4}  kl {:.5}  {:.2}s",
             m.iteration,
             m.env_steps,
@@ -109,7 +118,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             d.sample_s + d.update_s
         );
     })?;
-    println!("metrics in {}", dir.join("metrics.csv").display());
+    say!("metrics in {}", dir.join("metrics.csv").display());
     Ok(())
 }
 

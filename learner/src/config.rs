@@ -165,6 +165,8 @@ pub struct SamplingConfig {
     pub envs_per_slot: usize,
     /// Keep whole episodes in slot order until `steps_per_iteration` is reached.
     pub truncate_to_steps: bool,
+    /// Seconds a slot may stay with an actor before it is handed to another.
+    pub slot_lease_s: f64,
 }
 
 impl Default for SamplingConfig {
@@ -174,6 +176,7 @@ impl Default for SamplingConfig {
             slots: 8,
             envs_per_slot: 2,
             truncate_to_steps: true,
+            slot_lease_s: 30.0,
         }
     }
 }
@@ -237,6 +240,12 @@ impl SamplingConfig {
         }
         if self.envs_per_slot == 0 || self.envs_per_slot > 4096 {
             return fail("sampling.envs_per_slot", "an integer in 1..=4096");
+        }
+        if !(self.slot_lease_s.is_finite() && self.slot_lease_s > 0.0) {
+            return fail(
+                "sampling.slot_lease_s",
+                "a finite positive number of seconds",
+            );
         }
         Ok(())
     }

@@ -23,6 +23,15 @@ use protocol::transport::{ReceivedBatch, RunDescription};
 use protocol::{NetworkConfig, spec_hash};
 use serde::Deserialize;
 
+/// `println!` that ignores a closed stdout (a pipe whose reader went away must not kill
+/// the process mid-run).
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 #[derive(Parser)]
 #[command(
     name = "learner",
@@ -142,7 +151,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         },
         hash,
     )?;
-    println!(
+    say!(
         "learner of run {}: env {} (from actor {first}), {} parameters, {} iterations",
         cli.run_id,
         spec.id,
@@ -150,7 +159,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         config.run.iterations
     );
     let mut metrics = MetricsWriter::open(&dir.join("metrics.csv"))?;
-    let mut queue = WorkQueue::default();
+    let mut queue = WorkQueue::with_lease(Duration::from_secs_f64(config.sampling.slot_lease_s));
     let run_started = Instant::now();
     for _ in 0..config.run.iterations {
         let t0 = Instant::now();
@@ -173,7 +182,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             slot_retries: queue.counters.slot_retries,
         };
         metrics.write(&row, &d)?;
-        println!(
+        say!(
             "iter {:>4}  steps {:>9}  return {:>9.4}  disc {:>8.4}  entropy {:.4}  kl {:.5}  {:.2}s",
             row.iteration,
             row.env_steps,

@@ -148,3 +148,76 @@ fn two_actor_processes_train_pocman_and_the_metrics_match_the_single_process_run
         std::fs::remove_dir_all(dir).unwrap();
     }
 }
+
+#[test]
+fn an_actor_killed_mid_run_is_restarted_and_the_metrics_match_an_undisturbed_run() {
+    let (calm, hit) = (tempdir("calm"), tempdir("hit"));
+    let args = |dir: &std::path::Path| {
+        vec![
+            "--env".to_string(),
+            "fvrs-5-5-noise".into(),
+            "--iterations".into(),
+            "60".into(),
+            "--seed".into(),
+            "8".into(),
+            "--set".into(),
+            "sampling.slot_lease_s=1".into(),
+            "--run-dir".into(),
+            dir.to_str().unwrap().to_string(),
+        ]
+    };
+    let mut calm_args = vec!["--actors".to_string(), "0".into()];
+    calm_args.extend(args(&calm));
+    let out = Command::new(env!("CARGO_BIN_EXE_launcher"))
+        .args(&calm_args)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let mut hit_args = vec!["--actors".to_string(), "2".into()];
+    hit_args.extend(args(&hit));
+    let mut run = Command::new(env!("CARGO_BIN_EXE_launcher"))
+        .args(&hit_args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until the run is under way, then kill actor 0 without warning.
+    let metrics = hit.join("metrics.csv");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while std::fs::read_to_string(&metrics).map_or(0, |m| m.lines().count()) < 6 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the run did not start"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // The pattern must not start with "--", or pkill reads it as an option.
+    let pattern = format!(
+        "actor --run-id [0-9]+ --actor-id 0 --config {}",
+        hit.join("config.toml").display()
+    );
+    let killed = Command::new("pkill")
+        .args(["-9", "-f", &pattern])
+        .status()
+        .unwrap();
+    assert!(killed.success(), "actor 0 was running");
+    let out = run.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("restarts 1"), "{stdout}");
+    let deterministic = |dir: &std::path::Path| -> Vec<String> {
+        std::fs::read_to_string(dir.join("metrics.csv"))
+            .unwrap()
+            .lines()
+            .map(|l| l.split(',').take(17).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    assert_eq!(deterministic(&calm), deterministic(&hit));
+    for dir in [calm, hit] {
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}

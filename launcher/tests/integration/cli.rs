@@ -175,7 +175,7 @@ fn an_actor_killed_mid_run_is_restarted_and_the_metrics_match_an_undisturbed_run
     assert!(out.status.success());
     let mut hit_args = vec!["--actors".to_string(), "2".into()];
     hit_args.extend(args(&hit));
-    let mut run = Command::new(env!("CARGO_BIN_EXE_launcher"))
+    let run = Command::new(env!("CARGO_BIN_EXE_launcher"))
         .args(&hit_args)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())

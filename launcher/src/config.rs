@@ -103,6 +103,8 @@ pub struct Overrides {
     pub algo: Option<Algo>,
     pub iterations: Option<u64>,
     pub seed: Option<u64>,
+    /// A user's actor binary serves the env: `custom:` ids are then allowed, unchecked.
+    pub custom_actor: bool,
 }
 
 impl Overrides {
@@ -238,6 +240,16 @@ pub fn compose(o: &Overrides) -> Result<RunConfig, ConfigError> {
         .sampling
         .validate()
         .map_err(|e| ConfigError(e.to_string()))?;
+    if config.env.id.starts_with("custom:") {
+        // The launcher cannot build this env; the learner adopts the spec its actors announce.
+        if !o.custom_actor {
+            return Err(ConfigError(format!(
+                "env `{}` is served by your own actor: give --actor-cmd PATH",
+                config.env.id
+            )));
+        }
+        return Ok(config);
+    }
     let env = actor::make_env(&config.env).map_err(|e| ConfigError(e.to_string()))?;
     let spec = actor::Env::spec(&env);
     protocol::Network::new(&config.network, spec.input_dim, spec.n_actions)

@@ -64,6 +64,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         algo: cli.algo,
         iterations: cli.iterations,
         seed: cli.seed,
+        custom_actor: cli.actor_cmd.is_some(),
         ..Overrides::default()
     };
     if let Some(path) = &cli.config {

@@ -64,10 +64,18 @@ impl Env for Tiger {
         let (reward, terminated, heard) = if action == LISTEN {
             let right = rng.chance(self.accuracy);
             let heard_left = self.tiger_left == right;
-            (-1.0, false, if heard_left { (1.0, 0.0) } else { (0.0, 1.0) })
+            (
+                -1.0,
+                false,
+                if heard_left { (1.0, 0.0) } else { (0.0, 1.0) },
+            )
         } else {
             let opened_left = action == 1;
-            let reward = if opened_left == self.tiger_left { -100.0 } else { 10.0 };
+            let reward = if opened_left == self.tiger_left {
+                -100.0
+            } else {
+                10.0
+            };
             (reward, true, (0.0, 0.0))
         };
         self.rows.insert(0, (heard.0, heard.1, Some(action)));
@@ -110,7 +118,10 @@ fn main() -> std::process::ExitCode {
     };
     match serve(Tiger::new(), &run_id, actor_id, ServeOptions::default()) {
         Ok(report) => {
-            eprintln!("tiger actor {actor_id}: {} slots, {} steps", report.slots, report.steps);
+            eprintln!(
+                "tiger actor {actor_id}: {} slots, {} steps",
+                report.slots, report.steps
+            );
             std::process::ExitCode::SUCCESS
         }
         Err(e) => {

@@ -14,7 +14,11 @@ fn target_dir() -> PathBuf {
 
 fn binary(relative: &str) -> PathBuf {
     let path = target_dir().join(relative);
-    assert!(path.exists(), "{} is missing: build the workspace first", path.display());
+    assert!(
+        path.exists(),
+        "{} is missing: build the workspace first",
+        path.display()
+    );
     path
 }
 
@@ -33,7 +37,11 @@ fn a_custom_actor_serves_the_tiger_pomdp_through_the_launcher() {
         .arg(&dir)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("env custom:tiger"), "{stdout}");
     let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
@@ -46,7 +54,11 @@ fn a_custom_actor_serves_the_tiger_pomdp_through_the_launcher() {
 #[test]
 fn a_custom_env_without_an_actor_command_is_refused() {
     let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/tiger.toml");
-    let out = Command::new(binary("launcher")).arg("--config").arg(&config).output().unwrap();
+    let out = Command::new(binary("launcher"))
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--actor-cmd"));
 }

@@ -144,7 +144,9 @@ impl WorkQueue {
                         // A late duplicate or a batch of another iteration: not counted.
                         continue;
                     }
-                    let verdict = if meta.policy_version != policy_version {
+                    let verdict = if let Some(why) = batch.header_error() {
+                        Err(why)
+                    } else if meta.policy_version != policy_version {
                         Err(format!("stale policy version {}", meta.policy_version))
                     } else if view.input_dim != learner.network().input_dim()
                         || view.n_actions != learner.network().n_actions()

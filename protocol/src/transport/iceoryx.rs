@@ -441,6 +441,7 @@ fn arrays_mut<'a>(words: &'a mut [u64], header: &BatchHeader) -> SlotBatchMut<'a
 /// A received batch, read in place from shared memory.
 pub struct IceoryxBatch {
     sample: Sample<ipc::Service, [u64], BatchHeader>,
+    expected_spec_hash: u64,
 }
 
 impl IceoryxBatch {
@@ -459,6 +460,23 @@ fn region<T: bytemuck::Pod>(words: &[u64], start: u64, len: u64) -> &[T] {
 }
 
 impl ReceivedBatch for IceoryxBatch {
+    fn header_error(&self) -> Option<String> {
+        let h = self.sample.user_header();
+        if h.protocol_version != PROTOCOL_VERSION {
+            return Some(format!(
+                "protocol version {} (this learner speaks {PROTOCOL_VERSION})",
+                h.protocol_version
+            ));
+        }
+        if h.spec_hash != self.expected_spec_hash {
+            return Some(format!(
+                "spec hash {:#x} (the run's is {:#x})",
+                h.spec_hash, self.expected_spec_hash
+            ));
+        }
+        None
+    }
+
     fn view(&self) -> SlotBatchView<'_> {
         let h = self.sample.user_header();
         let w = self.sample.payload();
@@ -707,7 +725,10 @@ impl LearnerTransport for IceoryxLearner {
                 .receive()
                 .map_err(|e| fail("receive batch")(&e))?
             {
-                return Ok(Some(LearnerEvent::Batch(IceoryxBatch { sample })));
+                return Ok(Some(LearnerEvent::Batch(IceoryxBatch {
+                    sample,
+                    expected_spec_hash: self.spec_hash,
+                })));
             }
             if !wait_until(&self.wake_me, deadline)? {
                 return Ok(None);
@@ -1132,6 +1153,46 @@ mod tests {
         let (got, got_hash) = actor.join().unwrap();
         assert_eq!((got, got_hash), (description, hash));
     }
+    #[test]
+    fn a_batch_with_a_foreign_spec_hash_is_flagged_by_its_header() {
+        let run = unique_run();
+        let _cleanup = Cleanup(run.clone());
+        let limits = Limits {
+            max_actors: 2,
+            initial_batch_words: 64,
+            ..Limits::default()
+        };
+        let mut learner = IceoryxLearner::new(&run, limits, 0x1111).unwrap();
+        let mut actor = IceoryxActor::new(&run, 3, limits, 0x2222).unwrap();
+        let shape = BatchShape {
+            meta: BatchMeta::default(),
+            input_dim: 1,
+            n_actions: 2,
+            n_steps: 1,
+            n_episodes: 1,
+        };
+        actor
+            .send_batch_with(shape, &mut |b| {
+                b.terminated[0] = 1;
+                b.behaviour_probs[0] = 1.0;
+            })
+            .unwrap();
+        let batch = loop {
+            match learner.next_event(Duration::from_secs(5)).unwrap() {
+                Some(LearnerEvent::Batch(b)) => break b,
+                Some(_) => continue,
+                None => panic!("no batch"),
+            }
+        };
+        let why = batch.header_error().expect("a foreign spec hash");
+        assert!(why.contains("0x2222") && why.contains("0x1111"), "{why}");
+        assert_eq!(
+            batch.view().validate(),
+            Ok(()),
+            "the content itself is fine"
+        );
+    }
+
     #[test]
     fn work_weights_and_a_batch_cross_between_two_threads_through_shared_memory() {
         let run = unique_run();

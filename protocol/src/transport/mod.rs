@@ -113,6 +113,12 @@ pub trait ActorTransport {
 /// A batch as the learner received it, readable in place.
 pub trait ReceivedBatch {
     fn view(&self) -> SlotBatchView<'_>;
+
+    /// What is wrong with the batch's wire header (protocol version, spec hash), if
+    /// anything; such a batch counts against the actor that sent it.
+    fn header_error(&self) -> Option<String> {
+        None
+    }
 }
 
 impl ReceivedBatch for SlotBatch {

@@ -2,6 +2,7 @@
 //!
 //! Exit codes: 0 success, 2 bad input (flag, config key, env id), 1 anything else.
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -107,8 +108,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         return Ok(());
     }
     let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
-    train_in_process(&config, &dir, threads, |m, d| {
-        say!(
+    // A progress bar on a terminal, one plain line per iteration otherwise (logs, pipes).
+    let bar = std::io::stdout().is_terminal().then(|| {
+        let bar = indicatif::ProgressBar::new(config.run.iterations);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} iterations  {msg}  [{elapsed_precise} < {eta}]",
+            )
+            .expect("a valid template"),
+        );
+        bar
+    });
+    train_in_process(&config, &dir, threads, |m, d| match &bar {
+        Some(bar) => {
+            bar.set_message(format!(
+                "steps {}  return {:.3}  disc {:.3}  entropy {:.3}  {:.0} steps/s",
+                m.env_steps, m.return_mean, m.disc_return_mean, m.entropy, d.steps_per_s
+            ));
+            bar.inc(1);
+        }
+        None => say!(
             "iter {:>4}  steps {:>9}  return {:>9.4}  disc {:>8.4}  entropy {:.4}  kl {:.5}  {:.2}s",
             m.iteration,
             m.env_steps,
@@ -117,8 +136,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             m.entropy,
             m.kl,
             d.sample_s + d.update_s
-        );
+        ),
     })?;
+    if let Some(bar) = bar {
+        bar.finish();
+    }
     say!("metrics in {}", dir.join("metrics.csv").display());
     Ok(())
 }

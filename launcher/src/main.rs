@@ -5,10 +5,11 @@
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
 use launcher::config::{ConfigError, Overrides, compose};
-use launcher::run::{create_run_dir, default_run_dir, train_in_process};
+use launcher::run::{create_run_dir, default_run_dir, train_in_process_until};
 use learner::Algo;
 
 /// `println!` that ignores a closed stdout (a pipe whose reader went away must not kill
@@ -54,6 +55,9 @@ struct Cli {
     run_dir: Option<PathBuf>,
 }
 
+/// Set by Ctrl-C (or SIGTERM): stop after the current iteration, stop the children, clean up.
+static STOP: AtomicBool = AtomicBool::new(false);
+
 fn parse_algo(s: &str) -> Result<Algo, String> {
     s.parse()
 }
@@ -90,8 +94,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         let run_id = launcher::processes::new_run_id();
         let actors = cli.actors.max(1);
         say!("run id {run_id}: learner and {actors} actor processes");
-        let report =
-            launcher::processes::run_processes(&dir, &run_id, actors, cli.actor_cmd.as_deref())?;
+        let report = launcher::processes::run_processes(
+            &dir,
+            &run_id,
+            actors,
+            cli.actor_cmd.as_deref(),
+            &STOP,
+        )?;
+        if STOP.load(Ordering::Relaxed) {
+            return Err(Stopped.into());
+        }
         if !report.learner.success() {
             anyhow::bail!(
                 "the learner exited ({}); see {}",
@@ -119,7 +131,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         );
         bar
     });
-    train_in_process(&config, &dir, threads, |m, d| match &bar {
+    train_in_process_until(&config, &dir, threads, &STOP, |m, d| match &bar {
         Some(bar) => {
             bar.set_message(format!(
                 "steps {}  return {:.3}  disc {:.3}  entropy {:.3}  {:.0} steps/s",
@@ -142,8 +154,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         bar.finish();
     }
     say!("metrics in {}", dir.join("metrics.csv").display());
+    if STOP.load(Ordering::Relaxed) {
+        return Err(Stopped.into());
+    }
     Ok(())
 }
+
+/// The run was stopped by Ctrl-C: exit code 130, as shells expect.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "stopped by Ctrl-C; metrics.csv holds the iterations completed, and the run's shared memory is removed"
+)]
+struct Stopped;
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
@@ -153,6 +175,8 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
+    // Children in the same terminal get the signal too; the launcher outlives them to clean up.
+    let _ = ctrlc::set_handler(|| STOP.store(true, Ordering::Relaxed));
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) if !e.use_stderr() => {
@@ -171,7 +195,9 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            if e.is::<ConfigError>() {
+            if e.is::<Stopped>() {
+                ExitCode::from(130)
+            } else if e.is::<ConfigError>() {
                 ExitCode::from(2)
             } else {
                 ExitCode::FAILURE

@@ -69,12 +69,13 @@ fn spawn_actor(
 }
 
 /// Runs the learner and `actors` actor processes for the run in `dir` (which holds the
-/// resolved `config.toml`).
+/// resolved `config.toml`). When `stop` turns true (Ctrl-C), every child is stopped.
 pub fn run_processes(
     dir: &Path,
     run_id: &str,
     actors: usize,
     actor_cmd: Option<&Path>,
+    stop: &std::sync::atomic::AtomicBool,
 ) -> anyhow::Result<ProcessReport> {
     let config = dir.join("config.toml");
     let actor_bin = match actor_cmd {
@@ -109,6 +110,10 @@ pub fn run_processes(
         if let Some(status) = learner.try_wait()? {
             break status;
         }
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            let _ = learner.kill();
+            break learner.wait()?;
+        }
         for a in &mut team {
             if a.finished {
                 continue;
@@ -134,7 +139,13 @@ pub fn run_processes(
         std::thread::sleep(POLL);
     };
     // The learner told the actors to stop; give them a moment, then make sure.
-    let deadline = Instant::now() + ACTOR_EXIT_GRACE;
+    let stopped = stop.load(std::sync::atomic::Ordering::Relaxed);
+    let deadline = Instant::now()
+        + if stopped {
+            Duration::ZERO
+        } else {
+            ACTOR_EXIT_GRACE
+        };
     for a in &mut team {
         while a.child.try_wait()?.is_none() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(50));

@@ -124,6 +124,18 @@ pub fn train_in_process(
     config: &RunConfig,
     dir: &Path,
     actor_threads: usize,
+    on_iteration: impl FnMut(&TrainMetrics, &Diagnostics),
+) -> anyhow::Result<Vec<TrainMetrics>> {
+    let never = std::sync::atomic::AtomicBool::new(false);
+    train_in_process_until(config, dir, actor_threads, &never, on_iteration)
+}
+
+/// [`train_in_process`], stopping after the current iteration once `stop` turns true.
+pub fn train_in_process_until(
+    config: &RunConfig,
+    dir: &Path,
+    actor_threads: usize,
+    stop: &std::sync::atomic::AtomicBool,
     mut on_iteration: impl FnMut(&TrainMetrics, &Diagnostics),
 ) -> anyhow::Result<Vec<TrainMetrics>> {
     let mut run = InProcessRun::start(config, actor_threads)?;
@@ -131,6 +143,9 @@ pub fn train_in_process(
     let started = Instant::now();
     let mut rows = Vec::new();
     for _ in 0..config.run.iterations {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
+        }
         let t0 = Instant::now();
         let batches = run.collect()?;
         let t1 = Instant::now();

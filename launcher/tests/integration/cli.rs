@@ -221,3 +221,59 @@ fn an_actor_killed_mid_run_is_restarted_and_the_metrics_match_an_undisturbed_run
         std::fs::remove_dir_all(dir).unwrap();
     }
 }
+
+#[test]
+fn ctrl_c_stops_the_learner_and_the_actors_and_exits_130() {
+    let dir = tempdir("ctrl-c");
+    let run = Command::new(env!("CARGO_BIN_EXE_launcher"))
+        .args([
+            "--actors",
+            "2",
+            "--env",
+            "fvrs-5-5-full",
+            "--iterations",
+            "100000",
+        ])
+        .arg("--run-dir")
+        .arg(&dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let metrics = dir.join("metrics.csv");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while std::fs::read_to_string(&metrics).map_or(0, |m| m.lines().count()) < 4 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the run did not start"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let sent = Command::new("kill")
+        .args(["-INT", &run.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let out = run.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("stopped by Ctrl-C"));
+    // Nothing of the run is left running.
+    let pattern = format!("--config {}", dir.join("config.toml").display());
+    let alive = Command::new("pgrep")
+        .args(["-f", "--", &pattern])
+        .output()
+        .unwrap();
+    // pgrep exits 1 when nothing matches (2 would be a usage error).
+    assert_eq!(
+        alive.status.code(),
+        Some(1),
+        "left running: {}",
+        String::from_utf8_lossy(&alive.stdout)
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}

@@ -192,18 +192,14 @@ mod tests {
     use super::*;
     use protocol::{BatchMeta, NetworkConfig, SlotBatch, stream_rng};
 
-    #[test]
-    fn the_linear_baseline_lags_one_iteration_and_then_fits_a_linear_target() {
-        // One state feature x in {-1, 1}; returns 3 + 2x: exactly linear in the features.
-        let n = 200;
-        let inputs: Vec<f32> = (0..n)
-            .map(|i| if i % 3 == 0 { 1.0 } else { -1.0 })
-            .collect();
+    /// One episode over the states `inputs` (`input_dim` values each), rewards unused.
+    fn one_episode(inputs: &[f32], input_dim: usize) -> IterationBatch {
+        let n = inputs.len() / input_dim;
         let slot = SlotBatch {
             meta: BatchMeta::default(),
-            input_dim: 1,
+            input_dim,
             n_actions: 2,
-            inputs: inputs.clone(),
+            inputs: inputs.to_vec(),
             actions: vec![0; n],
             rewards: vec![0.0; n],
             terminated: (0..n).map(|i| u8::from(i == n - 1)).collect(),
@@ -211,7 +207,17 @@ mod tests {
             behaviour_probs: vec![0.5; n],
             episode_starts: vec![0],
         };
-        let batch = IterationBatch::assemble(&[slot.view()], None);
+        IterationBatch::assemble(&[slot.view()], None)
+    }
+
+    #[test]
+    fn the_linear_baseline_lags_one_iteration_and_then_fits_a_linear_target() {
+        // One state feature x in {-1, 1}; returns 3 + 2x: exactly linear in the features.
+        let n = 200;
+        let inputs: Vec<f32> = (0..n)
+            .map(|i| if i % 3 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        let batch = one_episode(&inputs, 1);
         let returns: Vec<f64> = inputs.iter().map(|&x| 3.0 + 2.0 * f64::from(x)).collect();
         let net = Network::new(&NetworkConfig::default(), 1, 2).unwrap();
         let params = net.init(&mut stream_rng(1, &[]));
@@ -237,19 +243,7 @@ mod tests {
         let inputs: Vec<f32> = (0..n * 3)
             .map(|_| [-1.0, 1.0][rng.below(2) as usize])
             .collect();
-        let slot = SlotBatch {
-            meta: BatchMeta::default(),
-            input_dim: 3,
-            n_actions: 2,
-            inputs: inputs.clone(),
-            actions: vec![0; n],
-            rewards: vec![0.0; n],
-            terminated: (0..n).map(|i| u8::from(i == n - 1)).collect(),
-            truncated: vec![0; n],
-            behaviour_probs: vec![0.5; n],
-            episode_starts: vec![0],
-        };
-        let batch = IterationBatch::assemble(&[slot.view()], None);
+        let batch = one_episode(&inputs, 3);
         let returns: Vec<f64> = (0..n).map(|i| f64::from(inputs[i * 3]) * 0.5).collect();
         let fitted = |fit, seed: u64| {
             let mut b = Baseline::new(BaselineKind::Compatible, fit, net.n_params());

@@ -21,25 +21,41 @@ impl Drop for Cleanup {
     }
 }
 
-#[test]
-fn a_run_over_shared_memory_matches_the_in_process_run_bit_for_bit() {
-    let config = compose(&Overrides {
-        env: Some("fvrs-5-5-noise".into()),
-        algo: Some(Algo::CopsCg),
-        iterations: Some(3),
-        seed: Some(11),
+fn config(env: &str, algo: Algo, iterations: u64, seed: u64) -> launcher::config::RunConfig {
+    compose(&Overrides {
+        env: Some(env.into()),
+        algo: Some(algo),
+        iterations: Some(iterations),
+        seed: Some(seed),
         ..Overrides::default()
     })
-    .unwrap();
-    let dir = std::env::temp_dir().join(format!("cops-transport-{}", std::process::id()));
+    .unwrap()
+}
+
+/// The metrics rows (as `metrics.csv` writes them) of the same run in one process.
+fn in_process_rows(config: &launcher::config::RunConfig, threads: usize) -> Vec<Vec<String>> {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let dir = std::env::temp_dir().join(format!(
+        "cops-reference-{}-{}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    ));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let expected: Vec<Vec<String>> = train_in_process(&config, &dir, 2, |_, _| {})
+    let rows = train_in_process(config, &dir, threads, |_, _| {})
         .unwrap()
         .iter()
         .map(|r| r.values())
         .collect();
     std::fs::remove_dir_all(&dir).unwrap();
+    rows
+}
+
+#[test]
+fn a_run_over_shared_memory_matches_the_in_process_run_bit_for_bit() {
+    let config = config("fvrs-5-5-noise", Algo::CopsCg, 3, 11);
+    let expected = in_process_rows(&config, 2);
 
     let run_id = format!("e2e{}", std::process::id());
     let _cleanup = Cleanup(run_id.clone());
@@ -94,23 +110,8 @@ fn a_run_over_shared_memory_matches_the_in_process_run_bit_for_bit() {
 fn a_slot_taken_by_an_actor_that_dies_is_run_again_and_the_metrics_do_not_change() {
     use protocol::transport::ActorTransport;
     use protocol::transport::in_process::InProcessLearner;
-    let config = compose(&Overrides {
-        env: Some("fvrs-5-5-full".into()),
-        algo: Some(Algo::Trpo),
-        iterations: Some(2),
-        seed: Some(5),
-        ..Overrides::default()
-    })
-    .unwrap();
-    let dir = std::env::temp_dir().join(format!("cops-lease-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let expected: Vec<Vec<String>> = train_in_process(&config, &dir, 1, |_, _| {})
-        .unwrap()
-        .iter()
-        .map(|r| r.values())
-        .collect();
-    std::fs::remove_dir_all(&dir).unwrap();
+    let config = config("fvrs-5-5-full", Algo::Trpo, 2, 5);
+    let expected = in_process_rows(&config, 1);
 
     let env = actor::make_env(&config.env).unwrap();
     let spec = actor::Env::spec(&env).clone();

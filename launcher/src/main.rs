@@ -305,9 +305,17 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                 }
             })?;
             say!(
-                "{} runs done now, {} were done before; {:.1} s",
+                "{} runs done now, {} were done before{}; {:.1} s",
                 report.ran,
                 report.skipped,
+                if report.reused > 0 {
+                    format!(
+                        ", {} copied from other experiments' identical runs",
+                        report.reused
+                    )
+                } else {
+                    String::new()
+                },
                 started.elapsed().as_secs_f64()
             );
             say!("table: {}", report.table.display());

@@ -7,6 +7,13 @@
 //! or one continued on another machine, picks up where it stopped. A run that was under way
 //! continues from its own checkpoints in `results/<experiment>/.work/` (same curve; git
 //! ignores it).
+//!
+//! A finished run is only ever reused for the config it was run with: a run in `runs/`
+//! whose `config.toml` differs from what the configs now resolve to stops the sweep with
+//! the first differing key (nothing is deleted), and a cell whose resolved config equals a
+//! finished run of another experiment under the same results root is copied from it (with
+//! a `reused-from` file naming the source) instead of being run again: Table 3.2's and
+//! Table 3.3's COPS-CG rows are Table 3.1's runs.
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -107,6 +114,145 @@ impl SweepOptions {
     }
 }
 
+/// The resolved config `cell` runs with: what its `config.toml` will hold.
+fn cell_config(
+    experiment: &Experiment,
+    options: &SweepOptions,
+    cell: &Cell,
+) -> anyhow::Result<toml::Table> {
+    let sets: Vec<String> = experiment
+        .sets_for(cell)
+        .into_iter()
+        .chain(options.sets.iter().cloned())
+        .collect();
+    let config = compose(&Overrides {
+        env: Some(cell.env.clone()),
+        algo: Some(cell.algo.parse().map_err(anyhow::Error::msg)?),
+        iterations: Some(options.iterations),
+        seed: Some(cell.seed),
+        sets,
+        ..Overrides::default()
+    })?;
+    Ok(toml::Table::try_from(&config)?)
+}
+
+/// A finished run's `config.toml` as a table.
+fn read_config(dir: &Path) -> anyhow::Result<toml::Table> {
+    let path = dir.join("config.toml");
+    let text =
+        std::fs::read_to_string(&path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    text.parse::<toml::Table>()
+        .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))
+}
+
+/// The first key (dotted) where `a` and `b` differ, with both values (`-` when absent).
+fn first_difference(a: &toml::Table, b: &toml::Table, prefix: &str) -> Option<String> {
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    for key in keys {
+        let path = if prefix.is_empty() {
+            key.clone()
+        } else {
+            format!("{prefix}.{key}")
+        };
+        match (a.get(key), b.get(key)) {
+            (Some(toml::Value::Table(x)), Some(toml::Value::Table(y))) => {
+                if let Some(d) = first_difference(x, y, &path) {
+                    return Some(d);
+                }
+            }
+            (x, y) if x != y => {
+                let show = |v: Option<&toml::Value>| v.map_or("-".to_string(), |v| v.to_string());
+                return Some(format!("`{path}` is {} there, {} now", show(x), show(y)));
+            }
+            _ => {}
+        }
+    }
+    None
+}
+
+/// Refuses finished runs that were made with another config than `cell` now resolves to:
+/// mixing them into a table would report settings nobody asked for.
+fn check_fresh(
+    experiment: &Experiment,
+    options: &SweepOptions,
+    cells: &[Cell],
+) -> anyhow::Result<()> {
+    for cell in cells {
+        let path = finished(options, cell);
+        if !path.exists() {
+            continue;
+        }
+        let dir = path.parent().expect("a run directory");
+        let had = read_config(dir)?;
+        let now = cell_config(experiment, options, cell)?;
+        if let Some(d) = first_difference(&had, &now, "") {
+            anyhow::bail!(
+                "{} was run with another config ({d}); move {} away, or delete that run, to run it again",
+                dir.display(),
+                options.results.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Finished runs of the other experiments under the same results root, by resolved config.
+fn other_runs(options: &SweepOptions) -> Vec<(toml::Table, PathBuf)> {
+    let Some(root) = options.results.parent() else {
+        return Vec::new();
+    };
+    let mut found = Vec::new();
+    let Ok(experiments) = std::fs::read_dir(root) else {
+        return found;
+    };
+    let mut experiments: Vec<PathBuf> = experiments.flatten().map(|e| e.path()).collect();
+    experiments.sort();
+    for dir in experiments {
+        if dir == options.results {
+            continue;
+        }
+        let Ok(runs) = std::fs::read_dir(dir.join("runs")) else {
+            continue;
+        };
+        let mut runs: Vec<PathBuf> = runs.flatten().map(|e| e.path()).collect();
+        runs.sort();
+        for run in runs {
+            // A copy is not a source: its own source is listed already.
+            if !run.join("metrics.csv.gz").exists() || run.join("reused-from").exists() {
+                continue;
+            }
+            if let Ok(config) = read_config(&run) {
+                found.push((config, run));
+            }
+        }
+    }
+    found
+}
+
+/// Copies a finished run with `config` from another experiment into `cell`'s place.
+fn reuse(
+    options: &SweepOptions,
+    cell: &Cell,
+    config: &toml::Table,
+    others: &[(toml::Table, PathBuf)],
+) -> anyhow::Result<bool> {
+    let Some((_, source)) = others.iter().find(|(c, _)| c == config) else {
+        return Ok(false);
+    };
+    let target = finished(options, cell);
+    let keep = target.parent().expect("a run directory");
+    std::fs::create_dir_all(keep)?;
+    std::fs::copy(source.join("config.toml"), keep.join("config.toml"))?;
+    std::fs::write(keep.join("reused-from"), format!("{}\n", source.display()))?;
+    // The metrics last: their presence is what marks the run finished.
+    let tmp = target.with_extension("gz.tmp");
+    std::fs::copy(source.join("metrics.csv.gz"), &tmp)?;
+    std::fs::rename(tmp, target)?;
+    Ok(true)
+}
+
 /// The finished run of `cell`, if any.
 fn finished(options: &SweepOptions, cell: &Cell) -> PathBuf {
     options
@@ -121,6 +267,8 @@ fn finished(options: &SweepOptions, cell: &Cell) -> PathBuf {
 pub struct SweepReport {
     pub ran: usize,
     pub skipped: usize,
+    /// Copied from another experiment's identical run.
+    pub reused: usize,
     pub table: PathBuf,
     pub figures: Vec<PathBuf>,
 }
@@ -146,15 +294,6 @@ fn run_cell(
         .into_iter()
         .chain(options.sets.iter().cloned())
         .collect();
-    // Checked here, so that a bad grid fails with its message before any process starts.
-    compose(&Overrides {
-        env: Some(cell.env.clone()),
-        algo: Some(cell.algo.parse().map_err(anyhow::Error::msg)?),
-        iterations: Some(options.iterations),
-        seed: Some(cell.seed),
-        sets: sets.clone(),
-        ..Overrides::default()
-    })?;
     let dir = options.work.join(cell.dir_name());
     let mut command = Command::new(&options.launcher);
     if dir.join("config.toml").exists() {
@@ -231,11 +370,7 @@ pub fn reproduce(
     on_iteration: &(dyn Fn() + Sync),
 ) -> anyhow::Result<SweepReport> {
     let cells = experiment.cells(options.seeds);
-    let todo: VecDeque<Cell> = cells
-        .iter()
-        .filter(|c| !options.report_only && !finished(options, c).exists())
-        .cloned()
-        .collect();
+    check_fresh(experiment, options, &cells)?;
     let mut report = SweepReport {
         skipped: cells
             .iter()
@@ -243,6 +378,18 @@ pub fn reproduce(
             .count(),
         ..SweepReport::default()
     };
+    let mut todo = VecDeque::new();
+    if !options.report_only {
+        let others = other_runs(options);
+        for cell in cells.iter().filter(|c| !finished(options, c).exists()) {
+            let config = cell_config(experiment, options, cell)?;
+            if reuse(options, cell, &config, &others)? {
+                report.reused += 1;
+            } else {
+                todo.push_back(cell.clone());
+            }
+        }
+    }
     total(todo.len() as u64 * options.iterations);
     let jobs = options.jobs.min(todo.len()).max(1);
     let threads = (options.threads / jobs).max(1);

@@ -619,6 +619,88 @@ fn reproduce_runs_a_tiny_experiment_into_a_table_and_figures() {
 }
 
 #[test]
+fn reproduce_copies_identical_runs_of_other_experiments_and_refuses_stale_ones() {
+    let root = tempdir("sweep-reuse");
+    let results = root.join("results");
+    let first = launcher(&[
+        "reproduce",
+        tiny_experiment().to_str().unwrap(),
+        "--results",
+        results.to_str().unwrap(),
+    ]);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    // A second experiment whose COPS-CG cells for seeds 1 and 2 are the first one's.
+    let text = std::fs::read_to_string(tiny_experiment())
+        .unwrap()
+        .replace("seeds = 2", "seeds = 3")
+        .replace(r#"algos = ["cops-cg", "trpo"]"#, r#"algos = ["cops-cg"]"#);
+    assert!(text.contains("seeds = 3") && !text.contains("\"trpo\""));
+    let second = root.join("tiny-subset.toml");
+    std::fs::write(&second, text).unwrap();
+    let args = [
+        "reproduce",
+        second.to_str().unwrap(),
+        "--results",
+        results.to_str().unwrap(),
+    ];
+    let out = launcher(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains(
+            "1 runs done now, 0 were done before, 2 copied from other experiments' identical runs"
+        ),
+        "{stdout}"
+    );
+    for seed in [1, 2] {
+        let name = format!("fvrs-5-5-full__cops-cg__s{seed}");
+        let (from, to) = (
+            results.join("tiny-experiment/runs").join(&name),
+            results.join("tiny-subset/runs").join(&name),
+        );
+        assert_eq!(
+            std::fs::read(from.join("metrics.csv.gz")).unwrap(),
+            std::fs::read(to.join("metrics.csv.gz")).unwrap()
+        );
+        let source = std::fs::read_to_string(to.join("reused-from")).unwrap();
+        assert_eq!(source.trim(), from.to_str().unwrap());
+    }
+    // The run it had to make is its own.
+    assert!(
+        !results
+            .join("tiny-subset/runs/fvrs-5-5-full__cops-cg__s3/reused-from")
+            .exists()
+    );
+    // A finished run made with other settings than the configs now give is refused, by key,
+    // and nothing is deleted.
+    let stale = results.join("tiny-subset/runs/fvrs-5-5-full__cops-cg__s3/config.toml");
+    let config = std::fs::read_to_string(&stale).unwrap();
+    let changed = config.replace("kl_bound = 0.005", "kl_bound = 0.02");
+    assert_ne!(config, changed);
+    std::fs::write(&stale, changed).unwrap();
+    for extra in [&[][..], &["--report-only"][..]] {
+        let out = launcher(&[&args[..], extra].concat());
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains("`algorithm.kl_bound` is 0.02 there, 0.005 now")
+                && stderr.contains("move"),
+            "{stderr}"
+        );
+        assert!(stale.exists());
+    }
+    std::fs::remove_dir_all(root).unwrap();
+}
+
+#[test]
 fn a_sweep_killed_in_the_middle_continues_and_ends_with_the_same_table() {
     let (calm, hit) = (tempdir("sweep-calm"), tempdir("sweep-hit"));
     let args = |root: &std::path::Path| {

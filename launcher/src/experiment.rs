@@ -31,7 +31,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 6] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 7] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -55,6 +55,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 6] = [
     (
         "grid-search",
         include_str!("../../configs/experiments/grid-search.toml"),
+    ),
+    (
+        "spec-choices",
+        include_str!("../../configs/experiments/spec-choices.toml"),
     ),
 ];
 

@@ -80,7 +80,8 @@ enum Tool {
     /// Runs an experiment's grid (`configs/experiments/NAME.toml`, or a file) and writes its
     /// table (table.md, table.csv) and figures (SVG); finished runs are skipped.
     Reproduce {
-        /// table-3.1, table-3.2, table-3.3, figure-3.2, figure-3.7, grid-search, or a file.
+        /// table-3.1, table-3.2, table-3.3, figure-3.2, figure-3.7, grid-search,
+        /// spec-choices, or a file.
         experiment: String,
         /// Seeds per cell (1..=N) instead of the experiment's.
         #[arg(long)]

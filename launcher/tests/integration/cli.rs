@@ -885,14 +885,7 @@ fn every_shipped_experiment_runs_at_tiny_scale() {
     // One seed, one iteration, small batches: the files, their variants and their reports
     // keep working (the thesis-scale runs are `launcher reproduce NAME`).
     let root = tempdir("every-experiment");
-    for name in [
-        "table-3.1",
-        "table-3.2",
-        "table-3.3",
-        "figure-3.2",
-        "figure-3.7",
-        "grid-search",
-    ] {
+    for (name, _) in launcher::experiment::BUILTIN_EXPERIMENTS {
         let out = launcher(&[
             "reproduce",
             name,

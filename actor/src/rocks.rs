@@ -299,6 +299,49 @@ impl RockGrid {
         out[s.x] = 1.0;
         out[n + s.y] = 1.0;
     }
+
+    /// The expected discounted return, in standard units, of the best policy that sees every
+    /// rock's type from the start (FVRS full: the input holds them), with the horizon cut
+    /// after `horizon` actions; the mean over the 2^k equally likely rock types of a
+    /// backward induction over (t, cell, collected) through [`RockGrid::act`]. An upper
+    /// bound for every variant (a noisy sensor only loses), the yardstick for FVRS tables.
+    pub fn full_information_optimum(&self, discount: f64, horizon: usize) -> f64 {
+        let (n, k) = (self.n(), self.k());
+        let masks = 1usize << k;
+        let index = |s: &RockState| (s.y * n + s.x) * masks + s.collected as usize;
+        let mut total = 0.0;
+        for good in 0..masks as u32 {
+            // value[index]: the optimum from that state with `t` actions left; 0 when t = 0.
+            let mut value = vec![0.0; n * n * masks];
+            let mut next = value.clone();
+            for _ in 0..horizon {
+                for y in 0..n {
+                    for x in 0..n {
+                        for collected in 0..masks as u32 {
+                            let s = RockState {
+                                x,
+                                y,
+                                good,
+                                collected,
+                            };
+                            let best = (0..=action::SAMPLE)
+                                .map(|a| {
+                                    let mut t = s;
+                                    let o = self.act(&mut t, a);
+                                    let later = if o.terminated { 0.0 } else { value[index(&t)] };
+                                    o.reward + discount * later
+                                })
+                                .fold(f64::NEG_INFINITY, f64::max);
+                            next[index(&s)] = best;
+                        }
+                    }
+                }
+                std::mem::swap(&mut value, &mut next);
+            }
+            total += value[index(&self.start_state(good))];
+        }
+        total / masks as f64
+    }
 }
 
 #[cfg(test)]
@@ -307,6 +350,33 @@ mod tests {
 
     fn grid(n: usize, k: usize, edge: EdgeRule) -> RockGrid {
         RockGrid::new(Layout::standard(n, k).unwrap(), edge, 20.0)
+    }
+
+    #[test]
+    fn the_full_information_optimum_is_the_best_route_for_each_rock_draw() {
+        // 4x4, start (0,2), one rock at (1,3). Bad (1/2): straight out, the 4th action
+        // leaves: 10 * 0.95^3. Good (1/2): N, E, Sample (10 * 0.95^2), E, E, E out
+        // (10 * 0.95^5).
+        let layout = Layout {
+            n: 4,
+            start: (0, 2),
+            rocks: vec![(1, 3)],
+        };
+        let g = RockGrid::new(layout, EdgeRule::Terminate, 20.0);
+        let d = 0.95f64;
+        let out = 10.0 * d.powi(3);
+        let sample = 10.0 * d.powi(2);
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        let both = (out + sample + 10.0 * d.powi(5)) / 2.0;
+        assert!(close(g.full_information_optimum(d, 50), both));
+        // Cut after 4 actions the good draw samples and cannot get out any more; after 3
+        // the bad draw cannot leave the grid at all.
+        assert!(close(
+            g.full_information_optimum(d, 4),
+            (out + sample) / 2.0
+        ));
+        assert!(close(g.full_information_optimum(d, 3), sample / 2.0));
+        assert_eq!(g.full_information_optimum(d, 0), 0.0);
     }
 
     #[test]

@@ -31,7 +31,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 7] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 8] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -59,6 +59,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 7] = [
     (
         "spec-choices",
         include_str!("../../configs/experiments/spec-choices.toml"),
+    ),
+    (
+        "cops-longer",
+        include_str!("../../configs/experiments/cops-longer.toml"),
     ),
 ];
 

@@ -163,6 +163,8 @@ fn cops_cg_with_the_advantages_flipped_does_not_learn() {
 fn with_a_wide_kl_bound_the_eta_floor_keeps_cops_learning_where_the_literal_rule_stalls() {
     // algorithms.md Section 3: with kl_bound = 0.02 the dual's eta reaches its lower bound,
     // w_beta / eta explodes, only theta-only steps pass and push the policy back to uniform.
+    // The scenario is the spec's, at its kappa 0.005 (pinned: the config's value is the grid
+    // search's winner, 0.007, with which the literal rule limps along instead of stalling).
     let run = |floor: &str| {
         let rows = train(
             &config(
@@ -172,6 +174,7 @@ fn with_a_wide_kl_bound_the_eta_floor_keeps_cops_learning_where_the_literal_rule
                 1,
                 &[
                     "algorithm.kl_bound=0.02",
+                    "algorithm.entropy_loss_bound=0.005",
                     &format!("algorithm.eta_floor=\"{floor}\""),
                 ],
             ),

@@ -31,7 +31,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 8] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 9] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -63,6 +63,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 8] = [
     (
         "cops-longer",
         include_str!("../../configs/experiments/cops-longer.toml"),
+    ),
+    (
+        "sensor-range",
+        include_str!("../../configs/experiments/sensor-range.toml"),
     ),
 ];
 

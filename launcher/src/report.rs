@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 
 use crate::experiment::{Best, Cell, Experiment};
-use crate::stats::{Summary, bold_marks, summarize};
+use crate::stats::{Summary, bold_marks, summarize, welch};
 
 /// One run's metrics.csv, column by column.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -87,6 +87,9 @@ pub struct TableCell {
     pub summary: Option<Summary>,
     pub bold: bool,
     pub thesis: Option<[f64; 2]>,
+    /// Welch's two-sided p of ours against the thesis' mean +- std over as many runs as the
+    /// experiment's `seeds` (the thesis ran its tables with the seed count the files give).
+    pub thesis_p: Option<f64>,
     /// Seeds above the metric's `above` threshold.
     pub above: Option<usize>,
 }
@@ -116,10 +119,17 @@ pub fn table(experiment: &Experiment, runs: &[(Cell, Curves)]) -> Table {
                                 .filter(|(c, _)| c.row() == *row && c.env == *env)
                                 .filter_map(|(_, curves)| curves.last(&metric.name))
                                 .collect();
+                            let summary = (!finals.is_empty()).then(|| summarize(&finals));
+                            let thesis = experiment.thesis_value(row, env, &metric.name);
+                            let thesis_p = summary.zip(thesis).and_then(|(ours, [mean, std])| {
+                                let runs = experiment.seeds as usize;
+                                welch(&ours, &Summary { n: runs, mean, std }).map(|w| w.p)
+                            });
                             TableCell {
-                                summary: (!finals.is_empty()).then(|| summarize(&finals)),
+                                summary,
                                 bold: false,
-                                thesis: experiment.thesis_value(row, env, &metric.name),
+                                thesis,
+                                thesis_p,
                                 above: metric
                                     .above
                                     .map(|x| finals.iter().filter(|&&v| v > x).count()),
@@ -154,7 +164,12 @@ fn format_cell(c: &TableCell) -> String {
         text.push_str(&format!(" ({k}/{} above)", s.n));
     }
     if let Some([m, sd]) = c.thesis {
-        text.push_str(&format!(" [thesis {m:.2} ± {sd:.2}]"));
+        let p = match c.thesis_p {
+            Some(p) if p < 0.001 => ", p < 0.001".to_string(),
+            Some(p) => format!(", p {p:.3}"),
+            None => String::new(),
+        };
+        text.push_str(&format!(" [thesis {m:.2} ± {sd:.2}{p}]"));
     }
     text
 }
@@ -176,8 +191,9 @@ pub fn markdown(experiment: &Experiment, table: &Table, iterations: u64) -> Stri
     out.push_str(&format!(
         "{} iterations, {} seeds per cell; each cell: mean ± std (n - 1) over seeds of the last \
          iteration's value. Bold: the best mean and every result not significantly different \
-         from it (Welch's t-test, p < 0.05), as the thesis marks its tables. [thesis m ± s]: \
-         the thesis' value.\n",
+         from it (Welch's t-test, p < 0.05), as the thesis marks its tables. [thesis m ± s, p]: \
+         the thesis' value and Welch's p of ours against it (the thesis' runs counted as this \
+         experiment's seeds; p < 0.05: we differ beyond the error bars).\n",
         iterations,
         if lo == hi {
             lo.to_string()
@@ -208,13 +224,14 @@ fn field(text: &str) -> String {
 
 /// `table.csv`: one line per metric, row and env.
 pub fn csv(experiment: &Experiment, table: &Table) -> String {
-    let mut out = String::from("metric,row,env,seeds,mean,std,bold,thesis_mean,thesis_std,above\n");
+    let mut out =
+        String::from("metric,row,env,seeds,mean,std,bold,thesis_mean,thesis_std,thesis_p,above\n");
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     for (metric, grid) in experiment.metrics.iter().zip(&table.cells) {
         for (row, cells) in table.rows.iter().zip(grid) {
             for (env, c) in table.envs.iter().zip(cells) {
                 out.push_str(&format!(
-                    "{},{},{},{},{},{},{},{},{},{}\n",
+                    "{},{},{},{},{},{},{},{},{},{},{}\n",
                     field(&metric.name),
                     field(row),
                     field(env),
@@ -224,6 +241,7 @@ pub fn csv(experiment: &Experiment, table: &Table) -> String {
                     u8::from(c.bold),
                     opt(c.thesis.map(|t| t[0])),
                     opt(c.thesis.map(|t| t[1])),
+                    opt(c.thesis_p),
                     c.above.map_or(String::new(), |k| k.to_string()),
                 ));
             }
@@ -455,13 +473,25 @@ mod tests {
         };
         assert!(at("cops-cg").bold && at("trpo").bold && !at("tnpg").bold);
         assert!(at("trpo-ent").summary.is_none());
+        // Against the thesis' 10 runs: cops-cg t = -2.22 on 2.8 df (p about 0.12, within the
+        // error bars), tnpg t = -4.07 on 10.1 df (p about 0.002, beyond them).
+        let (cops, tnpg) = (
+            at("cops-cg").thesis_p.unwrap(),
+            at("tnpg").thesis_p.unwrap(),
+        );
+        assert!((0.08..0.2).contains(&cops), "{cops}");
+        assert!((0.001..0.005).contains(&tnpg), "{tnpg}");
         let md = markdown(&e, &t, 600);
         assert!(
-            md.contains("| cops-cg | **2.00 ± 0.10** [thesis 2.14 ± 0.08] |"),
+            md.contains(&format!(
+                "| cops-cg | **2.00 ± 0.10** [thesis 2.14 ± 0.08, p {cops:.3}] |"
+            )),
             "{md}"
         );
         assert!(
-            md.contains("| tnpg | 1.00 ± 0.10 [thesis 1.43 ± 0.28] |"),
+            md.contains(&format!(
+                "| tnpg | 1.00 ± 0.10 [thesis 1.43 ± 0.28, p {tnpg:.3}] |"
+            )),
             "{md}"
         );
         let csv = csv(&e, &t);

@@ -568,7 +568,7 @@ fn reproduce_runs_a_tiny_experiment_into_a_table_and_figures() {
         table.contains("| cops-cg | ") && table.contains("| trpo | "),
         "{table}"
     );
-    assert!(table.contains("[thesis 2.14 ± 0.08]"), "{table}");
+    assert!(table.contains("[thesis 2.14 ± 0.08, p "), "{table}");
     let csv = std::fs::read_to_string(dir.join("table.csv")).unwrap();
     // Two metrics x two rows x one env, each over 2 seeds.
     assert_eq!(csv.lines().count(), 1 + 4, "{csv}");

@@ -537,6 +537,17 @@ fn tiny_experiment() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/tiny-experiment.toml")
 }
 
+/// `launcher reproduce EXPERIMENT --results RESULTS EXTRA...`.
+fn reproduce(experiment: &std::path::Path, results: &std::path::Path, extra: &[&str]) -> Output {
+    let head = [
+        "reproduce",
+        experiment.to_str().unwrap(),
+        "--results",
+        results.to_str().unwrap(),
+    ];
+    launcher(&[&head[..], extra].concat())
+}
+
 fn assert_svg(path: &std::path::Path) {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert!(
@@ -549,14 +560,7 @@ fn assert_svg(path: &std::path::Path) {
 #[test]
 fn reproduce_runs_a_tiny_experiment_into_a_table_and_figures() {
     let root = tempdir("sweep");
-    let out = launcher(&[
-        "reproduce",
-        tiny_experiment().to_str().unwrap(),
-        "--results",
-        root.to_str().unwrap(),
-        "--jobs",
-        "2",
-    ]);
+    let out = reproduce(&tiny_experiment(), &root, &["--jobs", "2"]);
     assert!(
         out.status.success(),
         "{}",
@@ -586,27 +590,18 @@ fn reproduce_runs_a_tiny_experiment_into_a_table_and_figures() {
     assert!(run.join("config.toml").exists() && run.join("metrics.csv.gz").exists());
     assert!(!dir.join(".work/fvrs-5-5-full__trpo__s2").exists());
     // Run again: everything is skipped and the table is the same.
-    let again = launcher(&[
-        "reproduce",
-        tiny_experiment().to_str().unwrap(),
-        "--results",
-        root.to_str().unwrap(),
-    ]);
+    let again = reproduce(&tiny_experiment(), &root, &[]);
     assert!(String::from_utf8_lossy(&again.stdout).contains("0 runs done now, 4 were done before"));
     assert_eq!(
         std::fs::read_to_string(dir.join("table.md")).unwrap(),
         table
     );
     // --report-only with more seeds than have run: the table of what there is, nothing run.
-    let partial = launcher(&[
-        "reproduce",
-        tiny_experiment().to_str().unwrap(),
-        "--results",
-        root.to_str().unwrap(),
-        "--seeds",
-        "3",
-        "--report-only",
-    ]);
+    let partial = reproduce(
+        &tiny_experiment(),
+        &root,
+        &["--seeds", "3", "--report-only"],
+    );
     assert!(
         String::from_utf8_lossy(&partial.stdout).contains("0 runs done now, 4 were done before")
     );
@@ -622,12 +617,7 @@ fn reproduce_runs_a_tiny_experiment_into_a_table_and_figures() {
 fn reproduce_copies_identical_runs_of_other_experiments_and_refuses_stale_ones() {
     let root = tempdir("sweep-reuse");
     let results = root.join("results");
-    let first = launcher(&[
-        "reproduce",
-        tiny_experiment().to_str().unwrap(),
-        "--results",
-        results.to_str().unwrap(),
-    ]);
+    let first = reproduce(&tiny_experiment(), &results, &[]);
     assert!(
         first.status.success(),
         "{}",
@@ -641,13 +631,7 @@ fn reproduce_copies_identical_runs_of_other_experiments_and_refuses_stale_ones()
     assert!(text.contains("seeds = 3") && !text.contains("\"trpo\""));
     let second = root.join("tiny-subset.toml");
     std::fs::write(&second, text).unwrap();
-    let args = [
-        "reproduce",
-        second.to_str().unwrap(),
-        "--results",
-        results.to_str().unwrap(),
-    ];
-    let out = launcher(&args);
+    let out = reproduce(&second, &results, &[]);
     assert!(
         out.status.success(),
         "{}",
@@ -687,7 +671,7 @@ fn reproduce_copies_identical_runs_of_other_experiments_and_refuses_stale_ones()
     assert_ne!(config, changed);
     std::fs::write(&stale, changed).unwrap();
     for extra in [&[][..], &["--report-only"][..]] {
-        let out = launcher(&[&args[..], extra].concat());
+        let out = reproduce(&second, &results, extra);
         assert!(!out.status.success());
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(

@@ -31,7 +31,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 9] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 10] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -67,6 +67,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 9] = [
     (
         "sensor-range",
         include_str!("../../configs/experiments/sensor-range.toml"),
+    ),
+    (
+        "rejected-steps",
+        include_str!("../../configs/experiments/rejected-steps.toml"),
     ),
 ];
 
@@ -221,6 +225,28 @@ impl Experiment {
                 return fail(format!("algos: {e}"));
             }
         }
+        // A thesis value under a name no table row has would be silently left out.
+        let rows = self.rows();
+        for (row, envs) in &self.thesis {
+            if !rows.contains(row) {
+                return fail(format!(
+                    "thesis.{row}: no such row (rows: {})",
+                    rows.join(", ")
+                ));
+            }
+            for (env, metrics) in envs {
+                if !self.envs.contains(env) {
+                    return fail(format!("thesis.{row}.{env}: `{env}` is not in `envs`"));
+                }
+                for metric in metrics.keys() {
+                    if !self.metrics.iter().any(|m| &m.name == metric) {
+                        return fail(format!(
+                            "thesis.{row}.{env}: `{metric}` is not one of the `metrics`"
+                        ));
+                    }
+                }
+            }
+        }
         Ok(())
     }
 
@@ -368,6 +394,28 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("ppo") && !e.contains('\n'), "{e}");
+        // A thesis value no row would show: a variant's row is `algo/variant`.
+        let base = "title = \"x\"\nseeds = 2\niterations = 3\nenvs = [\"fvrs-5-5-full\"]\nalgos = [\"trpo\"]\n[[variants]]\nname = \"v\"\n[[metrics]]\nname = \"policy/entropy\"\n";
+        for (thesis, names) in [
+            ("[thesis.trpo.fvrs-5-5-full]", "thesis.trpo"),
+            ("[thesis.\"trpo/v\".fvrs-5-7-full]", "fvrs-5-7-full"),
+            (
+                "[thesis.\"trpo/v\".fvrs-5-5-full]\n\"x/y\" = [1.0, 0.1]",
+                "x/y",
+            ),
+        ] {
+            std::fs::write(&path, format!("{base}{thesis}\n")).unwrap();
+            let e = Experiment::load(path.to_str().unwrap())
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(names) && !e.contains('\n'), "{e}");
+        }
+        std::fs::write(
+            &path,
+            format!("{base}[thesis.\"trpo/v\".fvrs-5-5-full]\n\"policy/entropy\" = [1.0, 0.1]\n"),
+        )
+        .unwrap();
+        assert!(Experiment::load(path.to_str().unwrap()).is_ok());
         assert!(
             Experiment::load("table-9.9")
                 .unwrap_err()

@@ -113,6 +113,12 @@ pub enum LineSearch {
     Joint,
     /// Try eta' = eta / s for both blocks, omega kept (the COPOS code).
     Eta,
+    /// `Beta`, and when every one of its candidates fails (theta's closed form alone can
+    /// break the KL bound once omega shrinks a peaked policy), `Joint` from s = 0.8 down
+    /// instead of a rejected step. Not in the spec: it breaks the streaks of rejected steps
+    /// that `Beta` runs into (README, "Results").
+    #[serde(rename = "beta-joint")]
+    BetaJoint,
 }
 
 /// How COPS-CG keeps eta from collapsing (algorithms.md Section 3, "eta at its lower bound").

@@ -124,7 +124,7 @@ fn candidate(
                 out[j] += s * p.multipliers.beta_scale * w[j];
             }
         }
-        LineSearch::Joint => {
+        LineSearch::Joint | LineSearch::BetaJoint => {
             for (j, t) in theta.clone().zip(&p.closed_theta) {
                 out[j] += s * (t - out[j]);
             }
@@ -173,22 +173,25 @@ pub fn step_with(
     let (eta, omega) = proposal.multipliers.theta;
     let theta = input.net.theta_range();
     let surrogate_old = input.advantages.iter().sum::<f64>() / n as f64;
-    let mut scales: Vec<f64> = (0..config.line_search_max_tries)
-        .map(|k| config.line_search_ratio.powi(k as i32))
-        .collect();
-    if config.line_search == LineSearch::Beta {
+    let scale = |k: usize| config.line_search_ratio.powi(k as i32);
+    let tries = config.line_search_max_tries;
+    let mut scales: Vec<(f64, LineSearch)> = match config.line_search {
+        LineSearch::BetaJoint => (0..tries).map(|k| (scale(k), LineSearch::Beta)).collect(),
+        rule => (0..tries).map(|k| (scale(k), rule)).collect(),
+    };
+    if matches!(config.line_search, LineSearch::Beta | LineSearch::BetaJoint) {
         // Theta alone, as a last resort.
-        scales.push(0.0);
+        scales.push((0.0, LineSearch::Beta));
+    }
+    if config.line_search == LineSearch::BetaJoint {
+        // The joint step at s = 1 is the beta step at s = 1, tried already.
+        scales.extend((1..tries).map(|k| (scale(k), LineSearch::Joint)));
     }
     let mut any_finite = false;
-    for s in scales {
-        let params = candidate(
-            input.params,
-            theta.clone(),
-            &proposal,
-            s,
-            config.line_search,
-        );
+    // Why the last candidates failed, for the debug log of a rejected step.
+    let mut tried: Vec<(f64, f64, f64)> = Vec::new();
+    for (s, rule) in scales {
+        let params = candidate(input.params, theta.clone(), &proposal, s, rule);
         if !params.iter().all(|v| v.is_finite()) {
             continue;
         }
@@ -197,6 +200,7 @@ pub fn step_with(
             continue;
         }
         any_finite = true;
+        tried.push((s, e.kl, e.surrogate - surrogate_old));
         if e.kl <= config.kl_bound && e.surrogate > surrogate_old {
             let outcome = UpdateOutcome {
                 params: Some(params),
@@ -214,6 +218,12 @@ pub fn step_with(
             return (outcome, next_warm);
         }
     }
+    tracing::debug!(
+        "cops step rejected: eta {eta:.4} omega {omega:.4} floored {}; (s, kl, surrogate gain): first {:?} last {:?}",
+        proposal.multipliers.floored,
+        tried.first(),
+        tried.last()
+    );
     let mut rejected = UpdateOutcome::rejected(entropy_old, proposal.cg_residual, !any_finite);
     rejected.eta = eta;
     rejected.omega = omega;
@@ -372,7 +382,12 @@ mod tests {
     fn an_accepted_step_respects_the_kl_bound_and_improves_the_surrogate() {
         let f = fixture();
         for bound in [0.002, 0.01, 0.05] {
-            for rule in [LineSearch::Beta, LineSearch::Joint, LineSearch::Eta] {
+            for rule in [
+                LineSearch::Beta,
+                LineSearch::Joint,
+                LineSearch::Eta,
+                LineSearch::BetaJoint,
+            ] {
                 let c = AlgorithmConfig {
                     kl_bound: bound,
                     line_search: rule,
@@ -400,6 +415,113 @@ mod tests {
                 );
                 assert!(e.surrogate > 0.0 && (e.kl - outcome.kl).abs() < 1e-15);
             }
+        }
+    }
+
+    /// A peaked policy (theta x 4) whose advantages mostly favour each state's likeliest
+    /// action: the entropy bound binds (omega > 0), so theta's closed form shrinks it.
+    fn fixture_shrinking() -> Fixture {
+        let mut f = fixture();
+        for t in &mut f.params[f.net.theta_range()] {
+            *t *= 4.0;
+        }
+        let probs = f.net.forward(&f.params, &f.inputs).probs().to_vec();
+        let a = f.net.n_actions();
+        for (i, adv) in f.advantages.iter_mut().enumerate() {
+            let p = &probs[i * a..(i + 1) * a];
+            let best = (0..a).max_by(|&x, &y| p[x].total_cmp(&p[y])).unwrap();
+            *adv += 3.0
+                * if f.actions[i] as usize == best {
+                    1.0
+                } else {
+                    -0.3
+                };
+        }
+        center(&mut f.advantages);
+        f
+    }
+
+    fn step_on(f: &Fixture, c: &AlgorithmConfig) -> UpdateOutcome {
+        with_input(f, |input, _| {
+            let a = f.net.n_actions();
+            let hs: Vec<f64> = input
+                .probs_old
+                .chunks(a)
+                .map(crate::natural::entropy)
+                .collect();
+            step(input, c, &hs, (1.0, 0.0)).0
+        })
+    }
+
+    #[test]
+    fn with_the_cap_a_shrinking_theta_breaks_every_beta_candidate_and_beta_joint_recovers() {
+        let f = fixture_shrinking();
+        let cap = AlgorithmConfig {
+            kl_bound: 0.01,
+            entropy_loss_bound: 0.005,
+            eta_floor: EtaFloor::Cap,
+            line_search: LineSearch::Beta,
+            ..AlgorithmConfig::default()
+        };
+        let beta = step_on(&f, &cap);
+        assert!(beta.omega > 0.5 && beta.eta_floored, "{beta:?}");
+        assert!(!beta.line_search_ok && beta.params.is_none(), "{beta:?}");
+        // The fallback scales theta's change too and finds a step inside the bound.
+        let joint = step_on(
+            &f,
+            &AlgorithmConfig {
+                line_search: LineSearch::BetaJoint,
+                ..cap.clone()
+            },
+        );
+        assert!(joint.line_search_ok, "{joint:?}");
+        assert!(
+            joint.kl <= cap.kl_bound && joint.step_scale < 1.0,
+            "{joint:?}"
+        );
+        let e = crate::natural::evaluate(
+            &f.net,
+            joint.params.as_ref().unwrap(),
+            &f.inputs,
+            &f.actions,
+            &f.advantages,
+            f.net.forward(&f.params, &f.inputs).probs(),
+        );
+        assert!(e.surrogate > 0.0, "{}", e.surrogate);
+        // Without the cap the beta step is long enough to offset the shrink.
+        for floor in [EtaFloor::None, EtaFloor::Trpo] {
+            let other = step_on(
+                &f,
+                &AlgorithmConfig {
+                    eta_floor: floor,
+                    ..cap.clone()
+                },
+            );
+            assert!(other.line_search_ok, "{floor:?}: {other:?}");
+        }
+    }
+
+    #[test]
+    fn beta_joint_is_beta_until_beta_fails() {
+        let f = fixture();
+        for floor in [EtaFloor::Cap, EtaFloor::Trpo] {
+            let c = AlgorithmConfig {
+                kl_bound: 0.01,
+                entropy_loss_bound: 0.005,
+                eta_floor: floor,
+                ..AlgorithmConfig::default()
+            };
+            let beta = step_on(&f, &c);
+            assert!(beta.line_search_ok, "{beta:?}");
+            let joint = step_on(
+                &f,
+                &AlgorithmConfig {
+                    line_search: LineSearch::BetaJoint,
+                    ..c
+                },
+            );
+            assert_eq!(beta.params, joint.params);
+            assert_eq!(beta.step_scale.to_bits(), joint.step_scale.to_bits());
         }
     }
 

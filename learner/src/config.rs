@@ -132,6 +132,13 @@ pub enum EtaFloor {
     Cap,
     /// The thesis' literal rule: the dual's bounds only.
     None,
+    /// The dual's (eta, omega) for theta and the beta step `w_beta / (eta + omega)`, the
+    /// scale of theta's closed form; with omega = 0, `cap`. Between `cap`'s `1 / eta_min`
+    /// and the spec's `1 / eta` when the cap binds. Not in the spec: an experiment
+    /// (`results/rejected-steps`), not a recommendation. (The spec's `w_beta / eta` is the
+    /// consistent one: the logits' Jacobian in beta scales with theta, which the closed
+    /// form shrinks by eta / (eta + omega); a test shows it.)
+    Q,
 }
 
 /// `[algorithm]`.

@@ -240,11 +240,22 @@ fn floor_eta(dual: &Dual<'_>, solution: DualSolution, eta_min: f64, rule: EtaFlo
         floored: false,
         dual: solution,
     };
+    if rule == EtaFloor::Q {
+        let scale = solution.eta + solution.omega;
+        // With omega > 0 the entropy bound, not a collapsed eta, sets the scale; with
+        // omega = 0 it is `cap`.
+        let floored = solution.omega == 0.0 && eta_min.is_finite() && scale < eta_min;
+        return Multipliers {
+            beta_scale: 1.0 / if floored { eta_min } else { scale },
+            floored,
+            ..plain
+        };
+    }
     if !(eta_min.is_finite() && eta_min > 0.0) || solution.eta >= eta_min {
         return plain;
     }
     match rule {
-        EtaFloor::None => plain,
+        EtaFloor::None | EtaFloor::Q => plain,
         EtaFloor::Cap => Multipliers {
             beta_scale: 1.0 / eta_min,
             floored: true,
@@ -499,6 +510,62 @@ mod tests {
             );
             assert!(other.line_search_ok, "{floor:?}: {other:?}");
         }
+    }
+
+    #[test]
+    fn the_specs_beta_step_realises_the_duals_q_and_the_cap_does_not() {
+        // A short step (first order holds) with the entropy bound binding: omega > 0. Theta's
+        // closed form shrinks theta by eta / (eta + omega), and the logits' Jacobian in beta
+        // with it, so the beta step that realises q to first order is w_beta / eta (the
+        // spec's, `none`), not w_beta / (eta + omega) (`q`) nor the cap's w_beta / eta_min.
+        let f = fixture_shrinking();
+        let a = f.net.n_actions();
+        let gap = |rule: EtaFloor| {
+            let c = AlgorithmConfig {
+                kl_bound: 1e-3,
+                entropy_loss_bound: 1e-4,
+                eta_floor: rule,
+                ..AlgorithmConfig::default()
+            };
+            with_input(&f, |input, h| {
+                let p = propose(input, &c, h, (1.0, 0.0), None).unwrap();
+                let (eta, omega) = p.multipliers.theta;
+                assert!(omega > 0.05 * eta, "{rule:?}: omega {omega}, eta {eta}");
+                let mut ftilde = vec![0.0; input.probs_old.len()];
+                input.forward.jvp(&p.w, &mut ftilde);
+                let new = candidate(input.params, f.net.theta_range(), &p, 1.0, LineSearch::Beta);
+                let fwd = f.net.forward(&new, &f.inputs);
+                let mut total = 0.0;
+                for ((old, u), now) in input
+                    .probs_old
+                    .chunks(a)
+                    .zip(ftilde.chunks(a))
+                    .zip(fwd.probs().chunks(a))
+                {
+                    // q = softmax((eta log pi_old + Ftilde) / (eta + omega)); Ftilde's
+                    // centring cancels in the softmax.
+                    let z: Vec<f64> = old
+                        .iter()
+                        .zip(u)
+                        .map(|(p, u)| (eta * safe_ln(*p) + u) / (eta + omega))
+                        .collect();
+                    let m = z.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+                    let norm: f64 = z.iter().map(|z| (z - m).exp()).sum();
+                    total += z
+                        .iter()
+                        .zip(now)
+                        .map(|(z, now)| {
+                            let q = (z - m).exp() / norm;
+                            q * (safe_ln(q) - safe_ln(*now))
+                        })
+                        .sum::<f64>();
+                }
+                total / f.actions.len() as f64
+            })
+        };
+        let (q, cap, none) = (gap(EtaFloor::Q), gap(EtaFloor::Cap), gap(EtaFloor::None));
+        // KL(q || pi_new): the realised policy against the one the dual planned.
+        assert!(none < q && q < 0.2 * cap, "none {none}, q {q}, cap {cap}");
     }
 
     #[test]

@@ -145,6 +145,24 @@ fn read_config(dir: &Path) -> anyhow::Result<toml::Table> {
         .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))
 }
 
+/// `config` without the `[algorithm]` keys its algorithm never reads
+/// ([`learner::Algo::unread_keys`]): what a run's result depends on, and so what matching
+/// finished runs compares.
+fn identity(config: &toml::Table) -> toml::Table {
+    let mut out = config.clone();
+    let algo = out
+        .get("algorithm")
+        .and_then(|a| a.get("algo"))
+        .and_then(|v| v.as_str())
+        .and_then(|s| s.parse::<learner::Algo>().ok());
+    if let (Some(algo), Some(toml::Value::Table(section))) = (algo, out.get_mut("algorithm")) {
+        for key in algo.unread_keys() {
+            section.remove(*key);
+        }
+    }
+    out
+}
+
 /// The first key (dotted) where `a` and `b` differ, with both values (`-` when absent).
 fn first_difference(a: &toml::Table, b: &toml::Table, prefix: &str) -> Option<String> {
     let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
@@ -187,7 +205,7 @@ fn check_fresh(
         let dir = path.parent().expect("a run directory");
         let had = read_config(dir)?;
         let now = cell_config(experiment, options, cell)?;
-        if let Some(d) = first_difference(&had, &now, "") {
+        if let Some(d) = first_difference(&identity(&had), &identity(&now), "") {
             anyhow::bail!(
                 "{} was run with another config ({d}); move {} away, or delete that run, to run it again",
                 dir.display(),
@@ -198,7 +216,8 @@ fn check_fresh(
     Ok(())
 }
 
-/// Finished runs of the other experiments under the same results root, by resolved config.
+/// Finished runs of the other experiments under the same results root, by the
+/// [`identity`] of their resolved config.
 fn other_runs(options: &SweepOptions) -> Vec<(toml::Table, PathBuf)> {
     let Some(root) = options.results.parent() else {
         return Vec::new();
@@ -224,7 +243,7 @@ fn other_runs(options: &SweepOptions) -> Vec<(toml::Table, PathBuf)> {
                 continue;
             }
             if let Ok(config) = read_config(&run) {
-                found.push((config, run));
+                found.push((identity(&config), run));
             }
         }
     }
@@ -238,7 +257,8 @@ fn reuse(
     config: &toml::Table,
     others: &[(toml::Table, PathBuf)],
 ) -> anyhow::Result<bool> {
-    let Some((_, source)) = others.iter().find(|(c, _)| c == config) else {
+    let config = identity(config);
+    let Some((_, source)) = others.iter().find(|(c, _)| *c == config) else {
         return Ok(false);
     };
     let target = finished(options, cell);

@@ -48,6 +48,17 @@ impl Algo {
         Algo::CmaEs,
     ];
 
+    /// The `[algorithm]` keys this algorithm never reads (COPS' own): its runs do not depend
+    /// on them, so a sweep ignores them when it matches finished runs, and changing a COPS
+    /// setting leaves the baselines' runs valid. A test trains every other algorithm with
+    /// them changed and finds the same metrics.
+    pub fn unread_keys(self) -> &'static [&'static str] {
+        match self {
+            Algo::CopsCg | Algo::CopsGd => &[],
+            _ => &["entropy_loss_bound", "line_search", "eta_floor"],
+        }
+    }
+
     /// An evolution strategy: an iteration is a generation, one episode per candidate.
     pub fn is_evolution_strategy(self) -> bool {
         matches!(self, Algo::Cem | Algo::CmaEs)

@@ -623,6 +623,19 @@ fn reproduce_copies_identical_runs_of_other_experiments_and_refuses_stale_ones()
         "{}",
         String::from_utf8_lossy(&first.stderr)
     );
+    // A COPS-only key that TRPO never reads does not make its runs stale.
+    let trpo = results.join("tiny-experiment/runs/fvrs-5-5-full__trpo__s1/config.toml");
+    let config = std::fs::read_to_string(&trpo).unwrap();
+    let changed = config.replace("line_search = \"beta\"", "line_search = \"eta\"");
+    assert_ne!(config, changed);
+    std::fs::write(&trpo, changed).unwrap();
+    let again = reproduce(&tiny_experiment(), &results, &[]);
+    let stdout = String::from_utf8_lossy(&again.stdout);
+    assert!(
+        again.status.success() && stdout.contains("0 runs done now, 4 were done before"),
+        "{stdout}{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
     // A second experiment whose COPS-CG cells for seeds 1 and 2 are the first one's.
     let text = std::fs::read_to_string(tiny_experiment())
         .unwrap()

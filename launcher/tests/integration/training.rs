@@ -84,6 +84,53 @@ fn deterministic_metrics_do_not_depend_on_the_number_of_actors() {
 }
 
 #[test]
+fn the_keys_an_algorithm_does_not_read_do_not_change_its_run() {
+    let changed = [
+        "algorithm.entropy_loss_bound=0.5",
+        "algorithm.line_search=\"eta\"",
+        "algorithm.eta_floor=\"none\"",
+    ];
+    for algo in Algo::ALL {
+        let unread = algo.unread_keys();
+        if unread.is_empty() {
+            continue;
+        }
+        assert_eq!(unread.len(), changed.len());
+        let sets = ["sampling.steps_per_iteration=1000"];
+        let plain = config("fvrs-5-5-full", algo, 3, 3, &sets);
+        let mut other_sets: Vec<&str> = sets.to_vec();
+        other_sets.extend(changed);
+        let other = config("fvrs-5-5-full", algo, 3, 3, &other_sets);
+        for key in unread {
+            let (a, b) = (
+                toml::Table::try_from(&plain.algorithm).unwrap()[*key].clone(),
+                toml::Table::try_from(&other.algorithm).unwrap()[*key].clone(),
+            );
+            assert_ne!(a, b, "{algo:?}: {key} was not changed");
+        }
+        assert_eq!(
+            text(&train(&plain, 1)),
+            text(&train(&other, 1)),
+            "{algo:?} depends on one of {unread:?}"
+        );
+    }
+    // COPS-CG does read them: the same change changes its run.
+    let sets = ["sampling.steps_per_iteration=1000"];
+    let mut other_sets: Vec<&str> = sets.to_vec();
+    other_sets.extend(changed);
+    assert_ne!(
+        text(&train(
+            &config("fvrs-5-5-full", Algo::CopsCg, 3, 3, &sets),
+            1
+        )),
+        text(&train(
+            &config("fvrs-5-5-full", Algo::CopsCg, 3, 3, &other_sets),
+            1
+        ))
+    );
+}
+
+#[test]
 fn every_accepted_step_respects_the_kl_bound() {
     for algo in [Algo::CopsCg, Algo::Trpo, Algo::TrpoEnt, Algo::Tnpg] {
         let rows = train(&config("fvrs-5-5-full", algo, 25, 2, &[]), 2);

@@ -188,8 +188,9 @@ pub fn step_with(
         scales.extend((1..tries).map(|k| (scale(k), LineSearch::Joint)));
     }
     let mut any_finite = false;
-    // Why the last candidates failed, for the debug log of a rejected step.
-    let mut tried: Vec<(f64, f64, f64)> = Vec::new();
+    // The first and last candidates' (s, kl, surrogate gain), for the debug log of a
+    // rejected step.
+    let (mut first, mut last) = (None, None);
     for (s, rule) in scales {
         let params = candidate(input.params, theta.clone(), &proposal, s, rule);
         if !params.iter().all(|v| v.is_finite()) {
@@ -200,7 +201,8 @@ pub fn step_with(
             continue;
         }
         any_finite = true;
-        tried.push((s, e.kl, e.surrogate - surrogate_old));
+        last = Some((s, e.kl, e.surrogate - surrogate_old));
+        first = first.or(last);
         if e.kl <= config.kl_bound && e.surrogate > surrogate_old {
             let outcome = UpdateOutcome {
                 params: Some(params),
@@ -221,8 +223,8 @@ pub fn step_with(
     tracing::debug!(
         "cops step rejected: eta {eta:.4} omega {omega:.4} floored {}; (s, kl, surrogate gain): first {:?} last {:?}",
         proposal.multipliers.floored,
-        tried.first(),
-        tried.last()
+        first,
+        last
     );
     let mut rejected = UpdateOutcome::rejected(entropy_old, proposal.cg_residual, !any_finite);
     rejected.eta = eta;
@@ -240,22 +242,21 @@ fn floor_eta(dual: &Dual<'_>, solution: DualSolution, eta_min: f64, rule: EtaFlo
         floored: false,
         dual: solution,
     };
-    if rule == EtaFloor::Q {
-        let scale = solution.eta + solution.omega;
-        // With omega > 0 the entropy bound, not a collapsed eta, sets the scale; with
-        // omega = 0 it is `cap`.
-        let floored = solution.omega == 0.0 && eta_min.is_finite() && scale < eta_min;
-        return Multipliers {
-            beta_scale: 1.0 / if floored { eta_min } else { scale },
-            floored,
-            ..plain
-        };
-    }
-    if !(eta_min.is_finite() && eta_min > 0.0) || solution.eta >= eta_min {
-        return plain;
-    }
+    let below = |scale: f64| eta_min.is_finite() && eta_min > 0.0 && scale < eta_min;
     match rule {
-        EtaFloor::None | EtaFloor::Q => plain,
+        // With omega > 0 the entropy bound, not a collapsed eta, sets the scale; with
+        // omega = 0 this is `cap`.
+        EtaFloor::Q => {
+            let scale = solution.eta + solution.omega;
+            let floored = solution.omega == 0.0 && below(scale);
+            Multipliers {
+                beta_scale: 1.0 / if floored { eta_min } else { scale },
+                floored,
+                ..plain
+            }
+        }
+        _ if !below(solution.eta) => plain,
+        EtaFloor::None => plain,
         EtaFloor::Cap => Multipliers {
             beta_scale: 1.0 / eta_min,
             floored: true,
@@ -345,6 +346,19 @@ mod tests {
         run(&mut input, entropy_old)
     }
 
+    /// One COPS-CG step on `f` from a cold dual.
+    fn step_on(f: &Fixture, c: &AlgorithmConfig) -> UpdateOutcome {
+        with_input(f, |input, _| {
+            let a = f.net.n_actions();
+            let hs: Vec<f64> = input
+                .probs_old
+                .chunks(a)
+                .map(crate::natural::entropy)
+                .collect();
+            step(input, c, &hs, (1.0, 0.0)).0
+        })
+    }
+
     fn config(kl_bound: f64) -> AlgorithmConfig {
         AlgorithmConfig {
             kl_bound,
@@ -404,15 +418,7 @@ mod tests {
                     line_search: rule,
                     ..AlgorithmConfig::default()
                 };
-                let (outcome, _) = with_input(&f, |input, _| {
-                    let a = f.net.n_actions();
-                    let hs: Vec<f64> = input
-                        .probs_old
-                        .chunks(a)
-                        .map(crate::natural::entropy)
-                        .collect();
-                    step(input, &c, &hs, (1.0, 0.0))
-                });
+                let outcome = step_on(&f, &c);
                 assert!(outcome.line_search_ok, "{bound} {rule:?}");
                 assert!(outcome.kl <= bound, "{bound} {rule:?}: {}", outcome.kl);
                 let params = outcome.params.unwrap();
@@ -450,18 +456,6 @@ mod tests {
         }
         center(&mut f.advantages);
         f
-    }
-
-    fn step_on(f: &Fixture, c: &AlgorithmConfig) -> UpdateOutcome {
-        with_input(f, |input, _| {
-            let a = f.net.n_actions();
-            let hs: Vec<f64> = input
-                .probs_old
-                .chunks(a)
-                .map(crate::natural::entropy)
-                .collect();
-            step(input, c, &hs, (1.0, 0.0)).0
-        })
     }
 
     #[test]
@@ -618,15 +612,7 @@ mod tests {
             eta_floor: EtaFloor::Trpo,
             ..loose.clone()
         };
-        let (outcome, _) = with_input(&f, |input, _| {
-            let a = f.net.n_actions();
-            let hs: Vec<f64> = input
-                .probs_old
-                .chunks(a)
-                .map(crate::natural::entropy)
-                .collect();
-            step(input, &floored, &hs, (1.0, 0.0))
-        });
+        let outcome = step_on(&f, &floored);
         assert!(outcome.eta_floored && outcome.line_search_ok, "{outcome:?}");
         assert!(outcome.step_scale > 0.0, "beta moved too: {outcome:?}");
         assert!(outcome.kl <= KL);

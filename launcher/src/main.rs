@@ -15,7 +15,7 @@ use launcher::experiment::Experiment;
 use launcher::processes::{ProcessOptions, run_processes};
 use launcher::report::{self, Curves};
 use launcher::run::{create_run_dir, default_run_dir, train_in_process_until};
-use launcher::sweep::{SweepFlags, SweepOptions, reproduce};
+use launcher::sweep::{CellFilter, SweepFlags, SweepOptions, reproduce};
 use learner::Algo;
 use learner::metrics::ProgressLine;
 use serde::{Deserialize, Serialize};
@@ -104,6 +104,10 @@ enum Tool {
         /// Only write the table and figures of the runs finished so far.
         #[arg(long)]
         report_only: bool,
+        /// Runs only the matching cells, e.g. `--only env=pocman-cnn --only variant=linear`
+        /// (keys env, algo, variant, seed; comma-separated values; repeatable).
+        #[arg(long, value_name = "KEY=VALUE")]
+        only: Vec<String>,
     },
     /// Learning curves of any runs (one line each), as SVGs.
     Plot {
@@ -245,6 +249,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             results,
             sets,
             report_only,
+            only,
         } => {
             let e = Experiment::load(&experiment)?;
             let flags = SweepFlags {
@@ -256,11 +261,19 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                 sets,
                 report_only,
             };
-            let options = SweepOptions::new(&experiment, &e, flags);
+            let mut options = SweepOptions::new(&experiment, &e, flags);
+            let cells = e.cells(options.seeds);
+            options.only = CellFilter::parse(&only, &cells).map_err(ConfigError)?;
+            let picked = cells.iter().filter(|c| options.only.matches(c)).count();
             say!(
-                "{}: {} runs ({} seeds, {} iterations), {} at a time; results in {}",
+                "{}: {} runs{} ({} seeds, {} iterations), {} at a time; results in {}",
                 e.title,
-                e.cells(options.seeds).len(),
+                cells.len(),
+                if only.is_empty() {
+                    String::new()
+                } else {
+                    format!(", {picked} of them picked by --only")
+                },
                 options.seeds,
                 options.iterations,
                 options.jobs,

@@ -48,6 +48,79 @@ pub struct SweepOptions {
     pub launcher: PathBuf,
     /// Write the table and figures from the runs finished so far; run nothing.
     pub report_only: bool,
+    /// Which of the missing runs to run (`--only`); the table still shows every finished run.
+    pub only: CellFilter,
+}
+
+/// `--only KEY=VALUE[,VALUE...]` (repeatable): runs only the cells whose env, algo, variant
+/// and seed are among the values given for each key named, e.g. to run Figure 3.7's
+/// COPS-CG cells with the linear baseline first. The runs land where the whole sweep puts
+/// them, so the full command later skips them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CellFilter {
+    keys: Vec<(FilterKey, Vec<String>)>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum FilterKey {
+    Env,
+    Algo,
+    Variant,
+    Seed,
+}
+
+impl FilterKey {
+    fn of(self, cell: &Cell) -> String {
+        match self {
+            FilterKey::Env => cell.env.clone(),
+            FilterKey::Algo => cell.algo.clone(),
+            FilterKey::Variant => cell.variant.clone(),
+            FilterKey::Seed => cell.seed.to_string(),
+        }
+    }
+}
+
+impl CellFilter {
+    /// Parses `--only` flags against `cells`: every value must name one of them.
+    pub fn parse(flags: &[String], cells: &[Cell]) -> Result<Self, String> {
+        let mut keys = Vec::new();
+        for flag in flags {
+            let (key, values) = flag
+                .split_once('=')
+                .ok_or_else(|| format!("--only {flag}: expected KEY=VALUE[,VALUE...]"))?;
+            let key = match key.trim() {
+                "env" => FilterKey::Env,
+                "algo" => FilterKey::Algo,
+                "variant" => FilterKey::Variant,
+                "seed" => FilterKey::Seed,
+                other => {
+                    return Err(format!(
+                        "--only {flag}: unknown key `{other}` (env, algo, variant or seed)"
+                    ));
+                }
+            };
+            let values: Vec<String> = values.split(',').map(|v| v.trim().to_string()).collect();
+            for v in &values {
+                if !cells.iter().any(|c| key.of(c) == *v) {
+                    let mut known: Vec<String> = cells.iter().map(|c| key.of(c)).collect();
+                    known.sort_by_key(|k| (k.parse::<u64>().ok(), k.clone()));
+                    known.dedup();
+                    return Err(format!(
+                        "--only {flag}: `{v}` is not in this sweep (it has: {})",
+                        known.join(", ")
+                    ));
+                }
+            }
+            keys.push((key, values));
+        }
+        Ok(Self { keys })
+    }
+
+    pub fn matches(&self, cell: &Cell) -> bool {
+        self.keys
+            .iter()
+            .all(|(key, values)| values.contains(&key.of(cell)))
+    }
 }
 
 /// The command line's choices; `None` keeps the experiment's or the default.
@@ -110,6 +183,7 @@ impl SweepOptions {
             sets,
             launcher: std::env::current_exe().unwrap_or_else(|_| PathBuf::from("launcher")),
             report_only,
+            only: CellFilter::default(),
         }
     }
 }
@@ -401,7 +475,10 @@ pub fn reproduce(
     let mut todo = VecDeque::new();
     if !options.report_only {
         let others = other_runs(options);
-        for cell in cells.iter().filter(|c| !finished(options, c).exists()) {
+        let missing = cells
+            .iter()
+            .filter(|c| options.only.matches(c) && !finished(options, c).exists());
+        for cell in missing {
             let config = cell_config(experiment, options, cell)?;
             if reuse(options, cell, &config, &others)? {
                 report.reused += 1;
@@ -481,6 +558,41 @@ pub fn finished_runs(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_picks_the_cells_matching_every_key_named() {
+        let e = Experiment::load("figure-3.7").unwrap();
+        let cells = e.cells(5);
+        let flags = [
+            "env=pocman-cnn",
+            "algo=cops-cg,trpo",
+            "variant=linear",
+            "seed=1",
+        ];
+        let only = CellFilter::parse(&flags.map(String::from), &cells).unwrap();
+        let picked: Vec<String> = cells
+            .iter()
+            .filter(|c| only.matches(c))
+            .map(Cell::dir_name)
+            .collect();
+        assert_eq!(
+            picked,
+            [
+                "pocman-cnn__cops-cg_linear__s1",
+                "pocman-cnn__trpo_linear__s1"
+            ]
+        );
+        assert!(cells.iter().all(|c| CellFilter::default().matches(c)));
+        for (flag, why) in [
+            ("seed=6", "`6` is not in this sweep (it has: 1, 2, 3, 4, 5)"),
+            ("variant=cubic", "`cubic` is not in this sweep"),
+            ("colour=red", "unknown key `colour`"),
+            ("cops-cg", "expected KEY=VALUE"),
+        ] {
+            let err = CellFilter::parse(&[flag.to_string()], &cells).unwrap_err();
+            assert!(err.contains(why), "{flag}: {err}");
+        }
+    }
 
     #[test]
     fn results_are_named_after_the_experiment_and_its_settings() {

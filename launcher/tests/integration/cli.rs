@@ -912,3 +912,44 @@ fn every_shipped_experiment_runs_at_tiny_scale() {
     }
     std::fs::remove_dir_all(root).unwrap();
 }
+
+#[test]
+fn reproduce_only_runs_the_picked_cells_and_names_a_bad_pick() {
+    let root = tempdir("sweep-only");
+    let picked = reproduce(
+        &tiny_experiment(),
+        &root,
+        &["--only", "algo=trpo", "--only", "seed=2"],
+    );
+    assert!(
+        picked.status.success(),
+        "{}",
+        String::from_utf8_lossy(&picked.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&picked.stdout).contains("4 runs, 1 of them picked by --only"),
+        "{}",
+        String::from_utf8_lossy(&picked.stdout)
+    );
+    let runs = root.join("tiny-experiment/runs");
+    let names: Vec<String> = std::fs::read_dir(&runs)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["fvrs-5-5-full__trpo__s2"]);
+    // The table shows what has run.
+    let table = std::fs::read_to_string(root.join("tiny-experiment/table.md")).unwrap();
+    assert!(table.contains("| trpo | "), "{table}");
+    // A value the sweep does not have is a one-line error naming it; nothing runs.
+    let bad = reproduce(&tiny_experiment(), &root, &["--only", "algo=tnpg"]);
+    assert_usage_error(&bad, "`tnpg` is not in this sweep (it has: cops-cg, trpo)");
+    assert_eq!(std::fs::read_dir(&runs).unwrap().count(), 1);
+    // The whole sweep later runs only the rest.
+    let rest = reproduce(&tiny_experiment(), &root, &[]);
+    assert!(
+        String::from_utf8_lossy(&rest.stdout).contains("3 runs done now, 1 were done before"),
+        "{}",
+        String::from_utf8_lossy(&rest.stdout)
+    );
+    std::fs::remove_dir_all(root).unwrap();
+}

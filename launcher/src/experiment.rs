@@ -31,7 +31,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 10] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 12] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -71,6 +71,14 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 10] = [
     (
         "rejected-steps",
         include_str!("../../configs/experiments/rejected-steps.toml"),
+    ),
+    (
+        "cg-damping",
+        include_str!("../../configs/experiments/cg-damping.toml"),
+    ),
+    (
+        "gd-settings",
+        include_str!("../../configs/experiments/gd-settings.toml"),
     ),
 ];
 

@@ -146,20 +146,22 @@ fn fit_compatible(
     l2: f64,
     rng: &mut StreamRng,
 ) {
-    let (d, a, p) = (batch.input_dim, net.n_actions(), v.len());
+    let (a, p) = (net.n_actions(), v.len());
     let mut m = vec![0.0; p];
     let mut s = vec![0.0; p];
-    let mut inputs = vec![0.0f32; ADAM_BATCH * d];
+    // The network is evaluated once; each minibatch copies its states' activations.
+    let whole = net.forward(params, &batch.inputs);
+    let mut picked = [0usize; ADAM_BATCH];
     let mut targets = vec![0.0; ADAM_BATCH];
     let mut u = vec![0.0; ADAM_BATCH * a];
     let mut cot = vec![0.0; ADAM_BATCH * a];
     for step in 1..=ADAM_STEPS {
         for b in 0..ADAM_BATCH {
             let i = rng.below(batch.len() as u32) as usize;
-            inputs[b * d..(b + 1) * d].copy_from_slice(&batch.inputs[i * d..(i + 1) * d]);
+            picked[b] = i;
             targets[b] = returns[i];
         }
-        let mut fwd = net.forward(params, &inputs);
+        let mut fwd = whole.select(&picked);
         fwd.jvp(v, &mut u);
         for b in 0..ADAM_BATCH {
             let pb = &fwd.probs()[b * a..(b + 1) * a];

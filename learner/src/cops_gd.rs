@@ -41,14 +41,15 @@ pub fn fit(
     settings: FitSettings,
     rng: &mut impl Draw,
 ) -> (Vec<f64>, Vec<f64>) {
-    let (d, a, p) = (net.input_dim(), net.n_actions(), net.n_params());
+    let (a, p) = (net.n_actions(), net.n_params());
     let n = actions.len();
     let b = settings.batch;
     // (w, v) as one vector of 2P, with Adam's moments over it.
     let mut x = vec![0.0; 2 * p];
     let mut m = vec![0.0; 2 * p];
     let mut s = vec![0.0; 2 * p];
-    let mut rows = vec![0.0f32; b * d];
+    // The network is evaluated once; each minibatch copies its states' activations.
+    let whole = net.forward(params, inputs);
     let mut picked = vec![0usize; b];
     let (mut uw, mut uv) = (vec![0.0; b * a], vec![0.0; b * a]);
     let (mut cot_w, mut cot_v) = (vec![0.0; b * a], vec![0.0; b * a]);
@@ -56,9 +57,8 @@ pub fn fit(
         for k in 0..b {
             let i = rng.below(n as u32) as usize;
             picked[k] = i;
-            rows[k * d..(k + 1) * d].copy_from_slice(&inputs[i * d..(i + 1) * d]);
         }
-        let mut fwd = net.forward(params, &rows);
+        let mut fwd = whole.select(&picked);
         fwd.jvp(&x[..p], &mut uw);
         fwd.jvp(&x[p..], &mut uv);
         cot_w.fill(0.0);

@@ -24,6 +24,8 @@
 mod cnn;
 mod mlp;
 
+use std::borrow::Cow;
+
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
@@ -333,7 +335,7 @@ impl Network {
             .for_each(|((chunk, x), (z, p))| chunk.forward(self, params, x, z, p));
         Forward {
             net: self,
-            params: params.to_vec(),
+            params: Cow::Owned(params.to_vec()),
             n,
             chunks,
             logits,
@@ -592,7 +594,8 @@ impl Chunk {
 /// JVP and VJP reuse.
 pub struct Forward<'n> {
     net: &'n Network,
-    params: Vec<f64>,
+    /// Owned, or borrowed from the batch a selection was taken from.
+    params: Cow<'n, [f64]>,
     n: usize,
     chunks: Vec<Chunk>,
     logits: Vec<f64>,
@@ -626,6 +629,49 @@ impl Forward<'_> {
     /// Probabilities, `n x n_actions` row-major.
     pub fn probs(&self) -> &[f64] {
         &self.probs
+    }
+
+    /// The states `rows` (indices into this batch, repeats allowed) as a batch of their own,
+    /// without evaluating the network again: the stored activations are copied. Since a
+    /// state's activations do not depend on the batch it is in, this equals
+    /// `network().forward(params(), those states' inputs)` bit for bit, which is what the
+    /// minibatch fits over a fixed batch rely on (a test checks it).
+    pub fn select(&self, rows: &[usize]) -> Forward<'_> {
+        let net = self.net;
+        let a = net.n_actions;
+        let in_len = net.windows.count * net.windows.len;
+        let mut chunks: Vec<Chunk> = rows
+            .chunks(CHUNK)
+            .map(|part| {
+                let mut chunk = Chunk::new(net, part.len());
+                for (k, &i) in part.iter().enumerate() {
+                    assert!(i < self.n, "row {i} of a batch of {}", self.n);
+                    let (from, j) = (&self.chunks[i / CHUNK], i % CHUNK);
+                    chunk.input[k * in_len..(k + 1) * in_len]
+                        .copy_from_slice(&from.input[j * in_len..(j + 1) * in_len]);
+                    for (l, layer) in net.layers.iter().enumerate() {
+                        let len = layer.rows * layer.fan_out;
+                        chunk.hidden[l][k * len..(k + 1) * len]
+                            .copy_from_slice(&from.hidden[l][j * len..(j + 1) * len]);
+                    }
+                }
+                chunk
+            })
+            .collect();
+        chunks.shrink_to_fit();
+        let pick = |all: &[f64]| -> Vec<f64> {
+            rows.iter()
+                .flat_map(|&i| all[i * a..(i + 1) * a].iter().copied())
+                .collect()
+        };
+        Forward {
+            net,
+            params: Cow::Borrowed(&self.params),
+            n: rows.len(),
+            chunks,
+            logits: pick(&self.logits),
+            probs: pick(&self.probs),
+        }
     }
 
     /// `out_i = J_i v` for every state: the logits' directional derivative along `v`

@@ -283,3 +283,38 @@ fn the_config_section_reads_from_toml() {
     );
     assert!(toml::from_str::<NetworkConfig>("kind = \"mlp\"\nlayers = 2\n").is_err());
 }
+
+#[test]
+fn a_selection_of_a_batch_is_bit_identical_to_evaluating_its_states_anew() {
+    for net in [
+        Network::new(&NetworkConfig::default(), 134, 5).unwrap(),
+        Network::new(&NetworkConfig::Cnn(CnnConfig::default()), 210, 4).unwrap(),
+        tiny_cnn(),
+    ] {
+        let (d, a, p) = (net.input_dim(), net.n_actions(), net.n_params());
+        let params = random_params(&net, 3);
+        // More than one chunk, and a selection that spans them, with a repeat.
+        let n = 3 * CHUNK + 17;
+        let inputs = random_inputs(&net, n, 4);
+        let full = net.forward(&params, &inputs);
+        let picks: Vec<usize> = (0..40).map(|k| (k * 977 + 13) % n).chain([5, 5]).collect();
+        let mut rows = vec![0.0f32; picks.len() * d];
+        for (k, &i) in picks.iter().enumerate() {
+            rows[k * d..(k + 1) * d].copy_from_slice(&inputs[i * d..(i + 1) * d]);
+        }
+        let mut anew = net.forward(&params, &rows);
+        let mut picked = full.select(&picks);
+        assert_eq!(picked.len(), picks.len());
+        assert_eq!(picked.logits(), anew.logits());
+        assert_eq!(picked.probs(), anew.probs());
+        let v = random_params(&net, 5);
+        let (mut u1, mut u2) = (vec![0.0; picks.len() * a], vec![0.0; picks.len() * a]);
+        picked.jvp(&v, &mut u1);
+        anew.jvp(&v, &mut u2);
+        assert_eq!(u1, u2);
+        let cot: Vec<f64> = (0..picks.len() * a).map(|i| (i % 7) as f64 - 3.0).collect();
+        let g = picked.vjp(&cot);
+        assert_eq!(g.len(), p);
+        assert_eq!(g, anew.vjp(&cot));
+    }
+}

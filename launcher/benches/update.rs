@@ -6,18 +6,16 @@ use launcher::config::{Overrides, RunConfig, compose};
 use launcher::run::InProcessRun;
 use learner::Algo;
 
-fn config(name: &str, env: Option<&str>, algo: Algo) -> RunConfig {
-    let mut o = Overrides {
+fn config(name: &str, algo: Algo, sets: &[&str]) -> RunConfig {
+    compose(&Overrides {
         env: Some(name.into()),
         algo: Some(algo),
         iterations: Some(1),
         seed: Some(1),
+        sets: sets.iter().map(|s| s.to_string()).collect(),
         ..Overrides::default()
-    };
-    if let Some(env) = env {
-        o.sets.push(format!("env.id=\"{env}\""));
-    }
-    compose(&o).unwrap()
+    })
+    .unwrap()
 }
 
 fn bench_update(c: &mut Criterion, label: &str, cfg: &RunConfig) {
@@ -57,37 +55,52 @@ fn updates(c: &mut Criterion) {
     bench_update(
         c,
         "cops-cg/fvrs-7-8-noise",
-        &config("fvrs-7-8-noise", None, Algo::CopsCg),
+        &config("fvrs-7-8-noise", Algo::CopsCg, &[]),
     );
     bench_update(
         c,
         "trpo/fvrs-7-8-noise",
-        &config("fvrs-7-8-noise", None, Algo::Trpo),
+        &config("fvrs-7-8-noise", Algo::Trpo, &[]),
+    );
+    // The two Adam fits of 4710 minibatch steps (thesis Appendix B).
+    bench_update(
+        c,
+        "cops-cg+compatible-baseline/fvrs-5-7-noise",
+        &config(
+            "fvrs-5-7-noise",
+            Algo::CopsCg,
+            &["algorithm.baseline=\"compatible\""],
+        ),
+    );
+    bench_update(
+        c,
+        "cops-gd/fvrs-5-7-noise",
+        &config("fvrs-5-7-noise", Algo::CopsGd, &[]),
     );
     bench_update(
         c,
         "cops-cg/pocman-mlp",
-        &config("pocman", None, Algo::CopsCg),
+        &config("pocman", Algo::CopsCg, &[]),
     );
     bench_update(
         c,
         "cops-cg/pocman-cnn",
-        &config("pocman-cnn", None, Algo::CopsCg),
+        &config("pocman-cnn", Algo::CopsCg, &[]),
     );
     bench_iteration(
         c,
         "cops-cg/fvrs-5-7-full",
-        &config("fvrs-5-7-full", None, Algo::CopsCg),
+        &config("fvrs-5-7-full", Algo::CopsCg, &[]),
     );
     bench_iteration(
         c,
         "cops-cg/fvrs-5-7-noise",
-        &config("fvrs-5-7-noise", None, Algo::CopsCg),
+        &config("fvrs-5-7-noise", Algo::CopsCg, &[]),
     );
     bench_iteration(
         c,
         "cops-cg/pocman-cnn",
-        &config("pocman-cnn", None, Algo::CopsCg),
+        &config("pocman-cnn", Algo::CopsCg, &[]),
     );
 }
 

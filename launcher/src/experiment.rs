@@ -31,7 +31,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 12] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 13] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -79,6 +79,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 12] = [
     (
         "gd-settings",
         include_str!("../../configs/experiments/gd-settings.toml"),
+    ),
+    (
+        "kappa-noise",
+        include_str!("../../configs/experiments/kappa-noise.toml"),
     ),
 ];
 

@@ -640,7 +640,7 @@ impl Forward<'_> {
         let net = self.net;
         let a = net.n_actions;
         let in_len = net.windows.count * net.windows.len;
-        let mut chunks: Vec<Chunk> = rows
+        let chunks: Vec<Chunk> = rows
             .chunks(CHUNK)
             .map(|part| {
                 let mut chunk = Chunk::new(net, part.len());
@@ -658,7 +658,6 @@ impl Forward<'_> {
                 chunk
             })
             .collect();
-        chunks.shrink_to_fit();
         let pick = |all: &[f64]| -> Vec<f64> {
             rows.iter()
                 .flat_map(|&i| all[i * a..(i + 1) * a].iter().copied())

@@ -169,13 +169,23 @@ impl CmaEs {
             Covariance::Separable { c } => v.iter().zip(c).map(|(x, c)| x / c.sqrt()).collect(),
             Covariance::Full { b, d, .. } => {
                 let n = v.len();
-                // B diag(1/d) B^T v
+                // B diag(1/d) B^T v, reading B column by column (it is column-major; a
+                // row walk is a cache miss per element at thousands of parameters). Each
+                // output is still summed in the order i = 0, 1, .. from -0.0, as
+                // `Iterator::sum` does, so the values are those of the row-wise loop.
                 let bt_v: Vec<f64> = (0..n)
-                    .map(|i| (0..n).map(|j| b[(j, i)] * v[j]).sum::<f64>() / d[i])
+                    .map(|i| {
+                        let column = b.col_as_slice(i);
+                        column.iter().zip(v).map(|(b, v)| b * v).sum::<f64>() / d[i]
+                    })
                     .collect();
-                (0..n)
-                    .map(|j| (0..n).map(|i| b[(j, i)] * bt_v[i]).sum())
-                    .collect()
+                let mut out = vec![-0.0; n];
+                for (i, scale) in bt_v.iter().enumerate() {
+                    for (o, b) in out.iter_mut().zip(b.col_as_slice(i)) {
+                        *o += b * scale;
+                    }
+                }
+                out
             }
         }
     }
@@ -240,18 +250,21 @@ impl CmaEs {
                 // C = keep C + c1 (pc pc^T + lost' C) + cmu Y W Y^T
                 let yw = Mat::from_fn(n, mu, |j, i| ys[i][j] * k.weights[i]);
                 let y = Mat::from_fn(n, mu, |j, i| ys[i][j]);
-                let mut next = Mat::from_fn(n, n, |r, s| {
-                    (keep + lost) * c[(r, s)] + c1 * self.pc[r] * self.pc[s]
-                });
+                // In place: a fresh P x P matrix a generation is mostly page faults.
+                for s in 0..n {
+                    let pc_s = self.pc[s];
+                    for (r, x) in c.col_as_slice_mut(s).iter_mut().enumerate() {
+                        *x = (keep + lost) * *x + c1 * self.pc[r] * pc_s;
+                    }
+                }
                 matmul(
-                    next.as_mut(),
+                    c.as_mut(),
                     Accum::Add,
                     yw.as_ref(),
                     y.transpose(),
                     cmu,
                     Par::Seq,
                 );
-                *c = next;
                 let interval = lambda as f64 / (c1 + cmu) / n as f64 / 10.0;
                 if (self.evaluations - self.eigen_evaluations) as f64 > interval {
                     self.eigen_evaluations = self.evaluations;

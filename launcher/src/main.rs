@@ -168,6 +168,80 @@ struct Launch {
 
 const LAUNCH_FILE: &str = "launch.toml";
 
+/// A sweep's progress: one bar on a terminal; otherwise (a log file, CI) one line per
+/// finished run with the time left at the rate so far, so a long sweep is never silent.
+struct SweepLog {
+    started: std::time::Instant,
+    bar: std::sync::OnceLock<indicatif::ProgressBar>,
+    runs: std::sync::atomic::AtomicUsize,
+    done: std::sync::atomic::AtomicUsize,
+}
+
+impl SweepLog {
+    fn new(started: std::time::Instant) -> Self {
+        Self {
+            started,
+            bar: std::sync::OnceLock::new(),
+            runs: 0.into(),
+            done: 0.into(),
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(b) = self.bar.get() {
+            b.abandon();
+        }
+    }
+}
+
+impl launcher::sweep::SweepProgress for SweepLog {
+    fn start(&self, runs: usize, iterations: u64) {
+        self.runs.store(runs, std::sync::atomic::Ordering::Relaxed);
+        if std::io::stdout().is_terminal() {
+            let b = indicatif::ProgressBar::new(runs as u64 * iterations);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:30} {pos}/{len} iterations of the sweep  [{elapsed_precise} < {eta}]",
+                )
+                .expect("a valid template"),
+            );
+            let _ = self.bar.set(b);
+        }
+    }
+
+    fn iteration(&self) {
+        if let Some(b) = self.bar.get() {
+            b.inc(1);
+        }
+    }
+
+    fn run_done(&self, name: &str, seconds: f64) {
+        if self.bar.get().is_some() {
+            return;
+        }
+        let done = self.done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        let runs = self.runs.load(std::sync::atomic::Ordering::Relaxed);
+        let elapsed = self.started.elapsed().as_secs_f64();
+        let left = elapsed / done as f64 * runs.saturating_sub(done) as f64;
+        say!(
+            "run {done} of {runs} done: {name} in {}; about {} left",
+            duration(seconds),
+            duration(left)
+        );
+    }
+}
+
+/// `42 s`, `9.4 min` or `2.3 h`.
+fn duration(seconds: f64) -> String {
+    if seconds < 90.0 {
+        format!("{seconds:.0} s")
+    } else if seconds < 5400.0 {
+        format!("{:.1} min", seconds / 60.0)
+    } else {
+        format!("{:.1} h", seconds / 3600.0)
+    }
+}
+
 /// The progress bar on a terminal, one plain line per iteration otherwise (logs, pipes).
 struct Reporter {
     bar: Option<indicatif::ProgressBar>,
@@ -280,38 +354,10 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                 options.jobs,
                 options.results.display()
             );
-            let bar: std::sync::OnceLock<Option<indicatif::ProgressBar>> =
-                std::sync::OnceLock::new();
             let started = std::time::Instant::now();
-            let report = reproduce(
-                &e,
-                &options,
-                &STOP,
-                |total| {
-                    let _ = bar.set(
-                        std::io::stdout()
-                            .is_terminal()
-                            .then(|| {
-                                let b = indicatif::ProgressBar::new(total);
-                                b.set_style(
-                                    indicatif::ProgressStyle::with_template(
-                                        "{bar:30} {pos}/{len} iterations of the sweep  [{elapsed_precise} < {eta}]",
-                                    )
-                                    .expect("a valid template"),
-                                );
-                                b
-                            }),
-                    );
-                },
-                &|| {
-                    if let Some(Some(b)) = bar.get() {
-                        b.inc(1);
-                    }
-                },
-            );
-            if let Some(Some(b)) = bar.get() {
-                b.abandon();
-            }
+            let progress = SweepLog::new(started);
+            let report = reproduce(&e, &options, &STOP, &progress);
+            progress.finish();
             let report = report.map_err(|e| {
                 if e.is::<launcher::sweep::SweepStopped>() {
                     anyhow::Error::new(Stopped)

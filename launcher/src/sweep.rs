@@ -453,15 +453,29 @@ fn run_cell(
     Ok(true)
 }
 
+/// What a sweep tells its caller as it goes (a progress bar, or a line per run in a log).
+/// Every method has an empty default.
+pub trait SweepProgress: Sync {
+    /// Before the first run: how many runs the sweep will run, of `iterations` each.
+    fn start(&self, _runs: usize, _iterations: u64) {}
+    /// After each iteration of any run.
+    fn iteration(&self) {}
+    /// A run finished (its metrics are in the results), after `seconds` of wall time.
+    fn run_done(&self, _name: &str, _seconds: f64) {}
+}
+
+/// Progress nobody watches.
+pub struct Silent;
+
+impl SweepProgress for Silent {}
+
 /// Runs what is missing of the grid, then writes the table and figures from every finished
-/// run. `on_iteration` is called after each iteration of any run (for one progress bar);
-/// `total` tells it how many iterations the sweep runs in all, before it starts.
+/// run, telling `progress` as it goes.
 pub fn reproduce(
     experiment: &Experiment,
     options: &SweepOptions,
     stop: &AtomicBool,
-    total: impl FnOnce(u64),
-    on_iteration: &(dyn Fn() + Sync),
+    progress: &dyn SweepProgress,
 ) -> anyhow::Result<SweepReport> {
     let cells = experiment.cells(options.seeds);
     check_fresh(experiment, options, &cells)?;
@@ -487,7 +501,7 @@ pub fn reproduce(
             }
         }
     }
-    total(todo.len() as u64 * options.iterations);
+    progress.start(todo.len(), options.iterations);
     let jobs = options.jobs.min(todo.len()).max(1);
     let threads = (options.threads / jobs).max(1);
     let queue = Mutex::new(todo);
@@ -503,9 +517,12 @@ pub fn reproduce(
                     let Some(cell) = queue.lock().unwrap().pop_front() else {
                         return;
                     };
-                    match run_cell(experiment, options, &cell, threads, stop, on_iteration) {
+                    let started = std::time::Instant::now();
+                    let on_iteration = || progress.iteration();
+                    match run_cell(experiment, options, &cell, threads, stop, &on_iteration) {
                         Ok(true) => {
                             ran.fetch_add(1, Ordering::Relaxed);
+                            progress.run_done(&cell.dir_name(), started.elapsed().as_secs_f64());
                         }
                         Ok(false) => return,
                         Err(e) => {

@@ -566,6 +566,15 @@ fn reproduce_runs_a_tiny_experiment_into_a_table_and_figures() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // Not a terminal: a line per finished run instead of a bar, the last one at 4 of 4.
+    let log = String::from_utf8_lossy(&out.stdout);
+    let done: Vec<&str> = log.lines().filter(|l| l.contains(" done: ")).collect();
+    assert_eq!(done.len(), 4, "{log}");
+    assert!(
+        done.iter()
+            .any(|l| l.starts_with("run 4 of 4 done: fvrs-5-5-full__")),
+        "{log}"
+    );
     let dir = root.join("tiny-experiment");
     let table = std::fs::read_to_string(dir.join("table.md")).unwrap();
     assert!(

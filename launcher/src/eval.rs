@@ -1,15 +1,18 @@
-//! `launcher eval RUN_DIR`: the newest checkpoint's stochastic policy, evaluated on fresh
-//! episodes (seeds the training never used): mean +- standard error of the returns. For the
+//! `launcher eval RUN_DIR`: the newest checkpoint's stochastic policy (or, in a sweep's
+//! finished run, its kept `policy.safetensors`), evaluated on fresh episodes (seeds the training never used): mean +- standard error of the returns. For the
 //! evolution strategies the policy is the distribution's mean.
 
 use std::path::{Path, PathBuf};
 
 use actor::rollout::{MeanStderr, run_network_episodes};
-use learner::checkpoint::CheckpointDir;
+use learner::checkpoint::{CheckpointDir, read_policy, write_policy};
 use protocol::Network;
 use serde::Serialize;
 
 use crate::config::{ConfigError, RunConfig};
+
+/// The final policy a finished sweep run keeps in its results folder.
+pub const POLICY_FILE: &str = "policy.safetensors";
 
 /// Evaluation episodes draw from `(seed, EVAL_STREAM, i)`: not any stream a run uses.
 const EVAL_STREAM: u64 = 0x6576_616c;
@@ -74,21 +77,49 @@ pub fn policy_of(
     let spec = actor::Env::spec(&env).clone();
     let network = Network::new(&config.network, spec.input_dim, spec.n_actions)?;
     let dir = CheckpointDir::new(run_dir, config.checkpoint.keep);
-    let saved = dir
-        .latest()?
-        .ok_or_else(|| anyhow::anyhow!("no checkpoint in {}", dir.path().display()))?;
+    let kept = run_dir.join(POLICY_FILE);
+    let (params, path, iteration) = match dir.latest()? {
+        Some(saved) => (saved.learner.params, saved.path, saved.learner.iteration),
+        // A finished sweep run keeps no checkpoints, only its final policy.
+        None if kept.exists() => {
+            let (params, iteration) = read_policy(&kept)?;
+            (params, kept, iteration)
+        }
+        None => anyhow::bail!(
+            "no checkpoint in {} and no {POLICY_FILE} in {}",
+            dir.path().display(),
+            run_dir.display()
+        ),
+    };
     anyhow::ensure!(
-        saved.learner.params.len() == network.n_params(),
+        params.len() == network.n_params(),
         "{}: {} parameters, the config's network has {}",
-        saved.path.display(),
-        saved.learner.params.len(),
+        path.display(),
+        params.len(),
         network.n_params()
     );
-    Ok((
-        env,
-        network,
-        saved.learner.params,
-        saved.path,
-        saved.learner.iteration,
-    ))
+    Ok((env, network, params, path, iteration))
+}
+
+/// Writes the parameters of `run_dir`'s newest checkpoint to `path` as a policy file
+/// ([`write_policy`]), named after the run's env, algorithm and network. A user's own env
+/// (`custom:`) has no built-in simulator to evaluate the policy on: false, nothing written.
+pub fn save_policy(run_dir: &Path, path: &Path) -> anyhow::Result<bool> {
+    let config = run_config(run_dir)?;
+    if config.env.id.starts_with("custom:") {
+        return Ok(false);
+    }
+    let (_, network, params, _, iteration) = policy_of(run_dir, &config)?;
+    write_policy(
+        path,
+        &params,
+        iteration,
+        network.blocks(),
+        &[
+            ("env", config.env.id.clone()),
+            ("algo", config.algorithm.algo.name().to_string()),
+            ("network", format!("{:?}", config.network)),
+        ],
+    )?;
+    Ok(true)
 }

@@ -137,7 +137,8 @@ enum Tool {
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
     },
-    /// The newest checkpoint's stochastic policy on fresh episodes: mean +- stderr.
+    /// The newest checkpoint's stochastic policy on fresh episodes: mean +- stderr (a
+    /// sweep's finished run: its kept policy.safetensors).
     Eval {
         #[arg(value_name = "RUN_DIR")]
         run: PathBuf,

@@ -339,6 +339,10 @@ fn reuse(
     let keep = target.parent().expect("a run directory");
     std::fs::create_dir_all(keep)?;
     std::fs::copy(source.join("config.toml"), keep.join("config.toml"))?;
+    let policy = source.join(crate::eval::POLICY_FILE);
+    if policy.exists() {
+        std::fs::copy(policy, keep.join(crate::eval::POLICY_FILE))?;
+    }
     std::fs::write(keep.join("reused-from"), format!("{}\n", source.display()))?;
     // The metrics last: their presence is what marks the run finished.
     let tmp = target.with_extension("gz.tmp");
@@ -448,6 +452,8 @@ fn run_cell(
     let keep = target.parent().expect("a run directory");
     std::fs::create_dir_all(keep)?;
     std::fs::copy(dir.join("config.toml"), keep.join("config.toml"))?;
+    // The final policy, for `eval` and `trace` on the committed results.
+    crate::eval::save_policy(&dir, &keep.join(crate::eval::POLICY_FILE))?;
     report::gzip_file(&dir.join("metrics.csv"), &target)?;
     std::fs::remove_dir_all(&dir)?;
     Ok(true)

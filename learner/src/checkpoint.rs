@@ -9,6 +9,9 @@
 //! hash. The sidecar `iter-000010.state.toml` holds the counters. Both are written to a
 //! temporary file and renamed, sidecar first, so a checkpoint whose `.safetensors` exists
 //! is complete. `iter-K` means K iterations are done: the run continues with iteration K.
+//!
+//! A policy file (`policy.safetensors`, [`write_policy`]) holds the parameters alone: what
+//! a finished sweep run keeps, with no optimiser or search state.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -529,6 +532,69 @@ impl CheckpointDir {
     }
 }
 
+const POLICY_FORMAT: &str = "cops-policy";
+
+/// Writes a run's final policy alone to `path`: the parameters exactly (`learner.params`,
+/// f64, flat, in the order of the network's blocks, which `blocks` in the metadata lists as
+/// `name[shape]`) with the metadata `about` (env, algo, network, ...) and the iteration.
+/// This is what a finished sweep run keeps beside its metrics (8 bytes a parameter, 150 kB
+/// for Pocman's CNN) so that `eval` and `trace` work on committed results.
+pub fn write_policy(
+    path: &Path,
+    params: &[f64],
+    iteration: u64,
+    blocks: &[protocol::network::ParamBlock],
+    about: &[(&str, String)],
+) -> Result<(), CheckpointError> {
+    let bytes = f64_bytes(params);
+    let view = TensorView::new(Dtype::F64, vec![params.len()], &bytes).map_err(|e| err(path, e))?;
+    let layout: Vec<String> = blocks
+        .iter()
+        .map(|b| format!("{}{:?}", b.name, b.shape))
+        .collect();
+    let mut metadata = HashMap::from([
+        ("format".to_string(), POLICY_FORMAT.to_string()),
+        ("format_version".into(), FORMAT_VERSION.into()),
+        ("iteration".into(), iteration.to_string()),
+        ("blocks".into(), layout.join(" ")),
+    ]);
+    for (key, value) in about {
+        metadata.insert((*key).to_string(), value.clone());
+    }
+    let file = safetensors::serialize([("learner.params", view)], Some(metadata))
+        .map_err(|e| err(path, e))?;
+    write_atomically(path, &file).map_err(|e| err(path, e))
+}
+
+/// Reads what [`write_policy`] wrote: the parameters and the iteration.
+pub fn read_policy(path: &Path) -> Result<(Vec<f64>, u64), CheckpointError> {
+    let bytes = std::fs::read(path).map_err(|e| err(path, e))?;
+    let tensors = SafeTensors::deserialize(&bytes).map_err(|e| err(path, e))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| err(path, e))?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some(POLICY_FORMAT)
+        || meta.get("format_version").map(String::as_str) != Some(FORMAT_VERSION)
+    {
+        return Err(err(path, "not a cops policy file of format 1"));
+    }
+    let iteration = meta
+        .get("iteration")
+        .and_then(|i| i.parse().ok())
+        .ok_or_else(|| err(path, "no integer `iteration` in its metadata"))?;
+    let view = tensors
+        .tensor("learner.params")
+        .map_err(|_| err(path, "no tensor `learner.params`"))?;
+    if view.dtype() != Dtype::F64 || view.shape().len() != 1 {
+        return Err(err(path, "`learner.params` is not an f64 vector"));
+    }
+    let params = view
+        .data()
+        .chunks_exact(8)
+        .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
+        .collect();
+    Ok((params, iteration))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -616,6 +682,39 @@ mod tests {
             assert_eq!(fresh.state(), state);
             std::fs::remove_dir_all(dir).unwrap();
         }
+    }
+
+    #[test]
+    fn a_policy_file_gives_back_the_exact_parameters_and_is_told_from_a_checkpoint() {
+        let dir = tempdir("policy");
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut l = learner(BaselineKind::None);
+        let state = moved(&l, Baseline::None);
+        l.restore(state.clone()).unwrap();
+        let path = dir.join("policy.safetensors");
+        let about = [("env", "test".to_string())];
+        write_policy(&path, &state.params, 10, l.network().blocks(), &about).unwrap();
+        assert_eq!(read_policy(&path).unwrap(), (state.params.clone(), 10));
+        // Other readers see the layout and what made it.
+        let bytes = std::fs::read(&path).unwrap();
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let meta = header.metadata().clone().unwrap();
+        assert_eq!(meta["env"], "test");
+        let first = &l.network().blocks()[0];
+        assert!(
+            meta["blocks"].starts_with(&format!("{}{:?} ", first.name, first.shape)),
+            "{}",
+            meta["blocks"]
+        );
+        // A checkpoint, or garbage, is not a policy file.
+        let checkpoint = CheckpointDir::new(&dir, 1)
+            .write(&l, &ShellState::default(), 1)
+            .unwrap();
+        let e = read_policy(&checkpoint).unwrap_err().to_string();
+        assert!(e.contains("not a cops policy file"), "{e}");
+        std::fs::write(&path, b"not safetensors").unwrap();
+        assert!(read_policy(&path).is_err());
+        std::fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]

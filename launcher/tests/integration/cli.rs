@@ -598,6 +598,18 @@ fn reproduce_runs_a_tiny_experiment_into_a_table_and_figures() {
     let run = dir.join("runs/fvrs-5-5-full__trpo__s2");
     assert!(run.join("config.toml").exists() && run.join("metrics.csv.gz").exists());
     assert!(!dir.join(".work/fvrs-5-5-full__trpo__s2").exists());
+    // Its final policy is kept, and `eval` reads it there.
+    let eval = launcher(&["eval", run.to_str().unwrap(), "--episodes", "50"]);
+    assert!(
+        eval.status.success(),
+        "{}",
+        String::from_utf8_lossy(&eval.stderr)
+    );
+    let said = String::from_utf8_lossy(&eval.stdout);
+    assert!(
+        said.contains("policy.safetensors") && said.contains("after 4 iterations"),
+        "{said}"
+    );
     // Run again: everything is skipped and the table is the same.
     let again = reproduce(&tiny_experiment(), &root, &[]);
     assert!(String::from_utf8_lossy(&again.stdout).contains("0 runs done now, 4 were done before"));
@@ -672,10 +684,13 @@ fn reproduce_copies_identical_runs_of_other_experiments_and_refuses_stale_ones()
             results.join("tiny-experiment/runs").join(&name),
             results.join("tiny-subset/runs").join(&name),
         );
-        assert_eq!(
-            std::fs::read(from.join("metrics.csv.gz")).unwrap(),
-            std::fs::read(to.join("metrics.csv.gz")).unwrap()
-        );
+        for file in ["metrics.csv.gz", "policy.safetensors"] {
+            assert_eq!(
+                std::fs::read(from.join(file)).unwrap(),
+                std::fs::read(to.join(file)).unwrap(),
+                "{file}"
+            );
+        }
         let source = std::fs::read_to_string(to.join("reused-from")).unwrap();
         assert_eq!(source.trim(), from.to_str().unwrap());
     }

@@ -390,7 +390,13 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             let curves: Vec<(String, Curves)> = runs
                 .iter()
                 .map(|dir| {
-                    let path = dir.join("metrics.csv");
+                    // A sweep's finished run keeps its metrics compressed.
+                    let plain = dir.join("metrics.csv");
+                    let path = if plain.exists() {
+                        plain
+                    } else {
+                        dir.join("metrics.csv.gz")
+                    };
                     Curves::read(&path)
                         .map(|c| {
                             (

@@ -610,6 +610,20 @@ fn reproduce_runs_a_tiny_experiment_into_a_table_and_figures() {
         said.contains("policy.safetensors") && said.contains("after 4 iterations"),
         "{said}"
     );
+    // And `plot` reads its compressed metrics.
+    let plots = root.join("plots");
+    let plot = launcher(&[
+        "plot",
+        run.to_str().unwrap(),
+        "--out",
+        plots.to_str().unwrap(),
+    ]);
+    assert!(
+        plot.status.success(),
+        "{}",
+        String::from_utf8_lossy(&plot.stderr)
+    );
+    assert_svg(&plots.join("policy-entropy.svg"));
     // Run again: everything is skipped and the table is the same.
     let again = reproduce(&tiny_experiment(), &root, &[]);
     assert!(String::from_utf8_lossy(&again.stdout).contains("0 runs done now, 4 were done before"));

@@ -18,6 +18,8 @@
 //! best = "max"                                    # or "none"; `above = x` counts seeds > x
 //! [figure]
 //! metrics = ["rollout/disc_return_mean", "policy/entropy"]
+//! symlog = false                                  # returns on sign(y) log10(1 + |y|)
+//! return_floor = -12.0                            # returns' axis starts there (optional)
 //! [thesis."cops-cg"."fvrs-5-5-full"]               # row, env
 //! "rollout/disc_return_mean" = [2.14, 0.08]       # mean, std
 //! ```
@@ -132,6 +134,10 @@ pub struct FigureSpec {
     /// A logarithmic scale for negative values (thesis Figure 3.7).
     #[serde(default)]
     pub symlog: bool,
+    /// The return panels' y axis starts here; curves below it run along the bottom edge
+    /// (the table has their values).
+    #[serde(default)]
+    pub return_floor: Option<f64>,
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize)]

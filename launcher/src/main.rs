@@ -423,8 +423,13 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                     .into());
                 }
                 let path = out.join(format!("{}.svg", report::metric_file(metric)));
-                report::figure(&path, metric, &[(metric.clone(), bands)], false)
-                    .map_err(anyhow::Error::msg)?;
+                report::figure(
+                    &path,
+                    metric,
+                    &[(metric.clone(), bands)],
+                    Default::default(),
+                )
+                .map_err(anyhow::Error::msg)?;
                 say!("figure: {}", path.display());
             }
             Ok(())

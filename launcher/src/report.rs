@@ -251,6 +251,7 @@ pub fn csv(experiment: &Experiment, table: &Table) -> String {
 }
 
 /// One line of a figure: its label and, per iteration, mean and std over its runs.
+#[derive(Clone, Debug)]
 pub struct Band {
     pub label: String,
     pub mean: Vec<f64>,
@@ -289,18 +290,32 @@ fn symlog(y: f64) -> f64 {
     y.signum() * (1.0 + y.abs()).log10()
 }
 
+/// How a figure's y axis shows its values.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct YScale {
+    /// `sign(y) log10(1 + |y|)` (for returns far below 0).
+    pub log: bool,
+    /// Values below this are drawn at it: the axis starts there, so that one algorithm far
+    /// below the others does not flatten their curves.
+    pub floor: Option<f64>,
+}
+
 /// Draws one SVG: a panel per `(title, bands)`, each band a line with a shaded +- std area.
 pub fn figure(
     path: &Path,
     y_label: &str,
     panels: &[(String, Vec<Band>)],
-    log_negative: bool,
+    scale: YScale,
 ) -> Result<(), String> {
+    let log_negative = scale.log;
     let width = 480 * panels.len().max(1) as u32;
     let root = SVGBackend::new(path, (width, 380)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let areas = root.split_evenly((1, panels.len().max(1)));
-    let transform = |y: f64| if log_negative { symlog(y) } else { y };
+    let transform = |y: f64| {
+        let y = scale.floor.map_or(y, |f| y.max(f));
+        if log_negative { symlog(y) } else { y }
+    };
     for (area, (title, bands)) in areas.iter().zip(panels) {
         let n = bands.iter().map(|b| b.mean.len()).max().unwrap_or(1).max(2);
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -320,11 +335,14 @@ pub fn figure(
             hi = lo + 1.0;
         }
         let pad = 0.05 * (hi - lo);
-        let y_desc = if log_negative {
+        let mut y_desc = if log_negative {
             format!("{y_label} (sign(y) log10(1 + |y|))")
         } else {
             y_label.to_string()
         };
+        if let Some(f) = scale.floor {
+            y_desc = format!("{y_desc}, cut at {f}");
+        }
         let mut chart = ChartBuilder::on(area)
             .caption(title, ("sans-serif", 18))
             .margin(10)
@@ -418,12 +436,12 @@ pub fn experiment_figures(
             })
             .collect();
         let path = dir.join(format!("{}.svg", metric_file(metric)));
-        figure(
-            &path,
-            metric,
-            &panels,
-            experiment.figure.symlog && metric.contains("return"),
-        )?;
+        let returns = metric.contains("return");
+        let scale = YScale {
+            log: experiment.figure.symlog && returns,
+            floor: experiment.figure.return_floor.filter(|_| returns),
+        };
+        figure(&path, metric, &panels, scale)?;
         written.push(path);
     }
     Ok(written)
@@ -514,10 +532,45 @@ mod tests {
         let bands = vec![band("cops-cg", &[&a, &b], "r").unwrap()];
         assert_eq!(bands[0].mean, vec![-450.0, -75.0, 20.0]);
         let path = dir.join("f.svg");
-        figure(&path, "return", &[("pocman".into(), bands)], true).unwrap();
+        let scale = YScale {
+            log: true,
+            floor: None,
+        };
+        figure(&path, "return", &[("pocman".into(), bands)], scale).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(text.starts_with("<svg") && text.trim_end().ends_with("</svg>"));
         assert!(text.contains("cops-cg") && text.contains("pocman"));
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn a_floor_starts_the_axis_there_and_says_so() {
+        let dir = std::env::temp_dir().join(format!("cops-floor-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = curves(&[("r", &[-15.0, 1.0, 2.0])]);
+        let bad = curves(&[("r", &[-40.0, -41.0, -40.0])]);
+        let bands = vec![
+            band("trpo", &[&good], "r").unwrap(),
+            band("cem", &[&bad], "r").unwrap(),
+        ];
+        let draw = |floor| {
+            let path = dir.join("f.svg");
+            let scale = YScale { log: false, floor };
+            figure(&path, "return", &[("fvrs".into(), bands.clone())], scale).unwrap();
+            std::fs::read_to_string(&path).unwrap()
+        };
+        // The lowest tick label (plotters writes each label's text on a line of its own).
+        let lowest = |svg: &str| {
+            svg.lines()
+                .filter_map(|l| l.trim().parse::<f64>().ok())
+                .fold(f64::INFINITY, f64::min)
+        };
+        // Without a floor the axis reaches down to CEM's -41; with one it stops at -12.
+        let full = draw(None);
+        assert!(lowest(&full) <= -40.0 && !full.contains("cut at"));
+        let cut = draw(Some(-12.0));
+        assert!(cut.contains("cut at -12"), "no axis note");
+        assert!((-12.0..=-10.0).contains(&lowest(&cut)), "{}", lowest(&cut));
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

@@ -170,12 +170,16 @@ struct Launch {
 const LAUNCH_FILE: &str = "launch.toml";
 
 /// A sweep's progress: one bar on a terminal; otherwise (a log file, CI) one line per
-/// finished run with the time left at the rate so far, so a long sweep is never silent.
+/// finished run with the time left, so a long sweep is never silent. The time left comes
+/// from the iterations done so far across all jobs, not from whole runs, which finish in
+/// bursts when several run at once.
 struct SweepLog {
     started: std::time::Instant,
     bar: std::sync::OnceLock<indicatif::ProgressBar>,
     runs: std::sync::atomic::AtomicUsize,
+    iterations: std::sync::atomic::AtomicU64,
     done: std::sync::atomic::AtomicUsize,
+    iterations_done: std::sync::atomic::AtomicU64,
 }
 
 impl SweepLog {
@@ -184,7 +188,9 @@ impl SweepLog {
             started,
             bar: std::sync::OnceLock::new(),
             runs: 0.into(),
+            iterations: 0.into(),
             done: 0.into(),
+            iterations_done: 0.into(),
         }
     }
 
@@ -198,6 +204,10 @@ impl SweepLog {
 impl launcher::sweep::SweepProgress for SweepLog {
     fn start(&self, runs: usize, iterations: u64) {
         self.runs.store(runs, std::sync::atomic::Ordering::Relaxed);
+        self.iterations.store(
+            runs as u64 * iterations,
+            std::sync::atomic::Ordering::Relaxed,
+        );
         if std::io::stdout().is_terminal() {
             let b = indicatif::ProgressBar::new(runs as u64 * iterations);
             b.set_style(
@@ -211,6 +221,8 @@ impl launcher::sweep::SweepProgress for SweepLog {
     }
 
     fn iteration(&self) {
+        self.iterations_done
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         if let Some(b) = self.bar.get() {
             b.inc(1);
         }
@@ -222,8 +234,14 @@ impl launcher::sweep::SweepProgress for SweepLog {
         }
         let done = self.done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         let runs = self.runs.load(std::sync::atomic::Ordering::Relaxed);
-        let elapsed = self.started.elapsed().as_secs_f64();
-        let left = elapsed / done as f64 * runs.saturating_sub(done) as f64;
+        let total = self.iterations.load(std::sync::atomic::Ordering::Relaxed);
+        let so_far = self
+            .iterations_done
+            .load(std::sync::atomic::Ordering::Relaxed)
+            .max(1);
+        // A resumed run's earlier iterations are not counted: an overestimate, slightly.
+        let left = self.started.elapsed().as_secs_f64() / so_far as f64
+            * total.saturating_sub(so_far) as f64;
         say!(
             "run {done} of {runs} done: {name} in {}; about {} left",
             duration(seconds),

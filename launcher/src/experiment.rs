@@ -33,7 +33,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 13] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 14] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -85,6 +85,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 13] = [
     (
         "kappa-noise",
         include_str!("../../configs/experiments/kappa-noise.toml"),
+    ),
+    (
+        "pocman-eta-floor",
+        include_str!("../../configs/experiments/pocman-eta-floor.toml"),
     ),
 ];
 

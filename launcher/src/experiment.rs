@@ -18,7 +18,7 @@
 //! best = "max"                                    # or "none"; `above = x` counts seeds > x
 //! [figure]
 //! metrics = ["rollout/disc_return_mean", "policy/entropy"]
-//! symlog = false                                  # returns on sign(y) log10(1 + |y|)
+//! symlog = false                                  # returns: log below 0, linear above
 //! return_floor = -12.0                            # returns' axis starts there (optional)
 //! [thesis."cops-cg"."fvrs-5-5-full"]               # row, env
 //! "rollout/disc_return_mean" = [2.14, 0.08]       # mean, std
@@ -135,7 +135,7 @@ pub struct Variant {
 pub struct FigureSpec {
     #[serde(default)]
     pub metrics: Vec<String>,
-    /// A logarithmic scale for negative values (thesis Figure 3.7).
+    /// Returns on the thesis' Figure 3.7 axis: a log scale below 0, a linear one above.
     #[serde(default)]
     pub symlog: bool,
     /// The return panels' y axis starts here; curves below it run along the bottom edge

@@ -8,6 +8,7 @@ use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::experiment::{Best, Cell, Experiment};
 use crate::stats::{Summary, bold_marks, summarize, welch};
@@ -293,11 +294,73 @@ fn symlog(y: f64) -> f64 {
 /// How a figure's y axis shows its values.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct YScale {
-    /// `sign(y) log10(1 + |y|)` (for returns far below 0).
+    /// The thesis' return axis (its Figure 3.7): a log scale below 0 (`-log10(1 + |y|)`), a
+    /// linear one above, so that both a start near -400 and the differences between final
+    /// returns near 200 show.
     pub log: bool,
     /// Values below this are drawn at it: the axis starts there, so that one algorithm far
     /// below the others does not flatten their curves.
     pub floor: Option<f64>,
+}
+
+/// One panel's map from values to drawn heights.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct YMap {
+    scale: YScale,
+    /// Drawn height of one unit of a positive value (log scale only): the positive range is
+    /// drawn as tall as the negative range's decades.
+    unit: f64,
+}
+
+impl YMap {
+    /// The map for a panel whose values (mean +- std) span `lo..=hi`.
+    fn new(scale: YScale, lo: f64, hi: f64) -> Self {
+        let lo = scale.floor.map_or(lo, |f| lo.max(f));
+        let unit = if scale.log && lo < 0.0 && hi > 0.0 {
+            (1.0 + lo.abs()).log10() / hi
+        } else {
+            1.0
+        };
+        Self { scale, unit }
+    }
+
+    fn height(&self, y: f64) -> f64 {
+        let y = self.scale.floor.map_or(y, |f| y.max(f));
+        match self.scale.log {
+            true if y < 0.0 => symlog(y),
+            true => y * self.unit,
+            false => y,
+        }
+    }
+
+    /// Tick values (log scale): 0, the negative decades -1, -10, ... down to `lo`, and
+    /// round steps of 1, 2 or 5 times a power of ten up to `hi`.
+    fn ticks(lo: f64, hi: f64) -> Vec<f64> {
+        let mut ticks = vec![0.0];
+        let mut decade = 1.0;
+        while -decade >= lo {
+            ticks.push(-decade);
+            decade *= 10.0;
+        }
+        if hi > 0.0 {
+            let raw = hi / 5.0;
+            let power = 10f64.powf(raw.log10().floor());
+            let step = [1.0, 2.0, 5.0, 10.0]
+                .into_iter()
+                .map(|m| m * power)
+                .find(|&s| s >= raw)
+                .unwrap_or(10.0 * power);
+            // Rounded to the step's decimals, so that 3 x 0.2 is written 0.6.
+            let decimals = (-step.log10().floor()).max(0.0) as i32;
+            let round = |v: f64| (v * 10f64.powi(decimals)).round() / 10f64.powi(decimals);
+            let mut k = 1.0;
+            while k * step <= hi * (1.0 + 1e-9) {
+                ticks.push(round(k * step));
+                k += 1.0;
+            }
+        }
+        ticks
+    }
 }
 
 /// Draws one SVG: a panel per `(title, bands)`, each band a line with a shaded +- std area.
@@ -307,36 +370,33 @@ pub fn figure(
     panels: &[(String, Vec<Band>)],
     scale: YScale,
 ) -> Result<(), String> {
-    let log_negative = scale.log;
     let width = 480 * panels.len().max(1) as u32;
     let root = SVGBackend::new(path, (width, 380)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let areas = root.split_evenly((1, panels.len().max(1)));
-    let transform = |y: f64| {
-        let y = scale.floor.map_or(y, |f| y.max(f));
-        if log_negative { symlog(y) } else { y }
-    };
     for (area, (title, bands)) in areas.iter().zip(panels) {
         let n = bands.iter().map(|b| b.mean.len()).max().unwrap_or(1).max(2);
-        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let (mut lo_raw, mut hi_raw) = (f64::INFINITY, f64::NEG_INFINITY);
         for b in bands {
             for (m, s) in b.mean.iter().zip(&b.std) {
                 if m.is_finite() {
                     let s = if s.is_finite() { *s } else { 0.0 };
-                    lo = lo.min(transform(m - s));
-                    hi = hi.max(transform(m + s));
+                    lo_raw = lo_raw.min(m - s);
+                    hi_raw = hi_raw.max(m + s);
                 }
             }
         }
-        if !lo.is_finite() || !hi.is_finite() {
-            (lo, hi) = (0.0, 1.0);
+        if !lo_raw.is_finite() || !hi_raw.is_finite() {
+            (lo_raw, hi_raw) = (0.0, 1.0);
         }
+        let map = YMap::new(scale, lo_raw, hi_raw);
+        let (lo, mut hi) = (map.height(lo_raw), map.height(hi_raw));
         if hi - lo < 1e-9 {
             hi = lo + 1.0;
         }
         let pad = 0.05 * (hi - lo);
-        let mut y_desc = if log_negative {
-            format!("{y_label} (sign(y) log10(1 + |y|))")
+        let mut y_desc = if scale.log {
+            format!("{y_label} (log below 0, linear above)")
         } else {
             y_label.to_string()
         };
@@ -350,12 +410,49 @@ pub fn figure(
             .y_label_area_size(55)
             .build_cartesian_2d(0f64..(n - 1) as f64, (lo - pad)..(hi + pad))
             .map_err(|e| e.to_string())?;
-        chart
-            .configure_mesh()
-            .x_desc("iteration")
+        // Whole iterations, except on an empty panel's 0..1.
+        let x_label = |x: &f64| {
+            if n > 10 {
+                format!("{x:.0}")
+            } else {
+                format!("{x}")
+            }
+        };
+        let mut mesh = chart.configure_mesh();
+        mesh.x_desc("iteration")
             .y_desc(y_desc)
-            .draw()
-            .map_err(|e| e.to_string())?;
+            .x_label_formatter(&x_label);
+        if scale.log {
+            // plotters would put its ticks at round heights, which are not round values.
+            mesh.disable_y_mesh().y_labels(0);
+        }
+        mesh.draw().map_err(|e| e.to_string())?;
+        if scale.log {
+            let floor = scale.floor.unwrap_or(f64::NEG_INFINITY);
+            let x_end = (n - 1) as f64;
+            let mut drawn: Vec<f64> = Vec::new();
+            for t in YMap::ticks(lo_raw.max(floor), hi_raw) {
+                let h = map.height(t);
+                // -1 sits just under 0 when the negative decades are few and tall.
+                if drawn.iter().any(|d| (d - h).abs() < 0.06 * (hi - lo)) {
+                    continue;
+                }
+                drawn.push(h);
+                let grid = if t == 0.0 {
+                    BLACK.mix(0.5)
+                } else {
+                    BLACK.mix(0.15)
+                };
+                chart
+                    .draw_series(LineSeries::new([(0.0, h), (x_end, h)], grid))
+                    .map_err(|e| e.to_string())?;
+                let (x, y) = chart.backend_coord(&(0.0, h));
+                let style = TextStyle::from(("sans-serif", 12).into_font())
+                    .pos(Pos::new(HPos::Right, VPos::Center));
+                root.draw(&Text::new(format!("{t}"), (x - 6, y), style))
+                    .map_err(|e| e.to_string())?;
+            }
+        }
         for (i, b) in bands.iter().enumerate() {
             let color = Palette99::pick(i).to_rgba();
             let points: Vec<(f64, f64, f64)> = b
@@ -366,7 +463,7 @@ pub fn figure(
                 .filter(|(_, (m, _))| m.is_finite())
                 .map(|(t, (m, s))| {
                     let s = if s.is_finite() { *s } else { 0.0 };
-                    (t as f64, transform(m - s), transform(m + s))
+                    (t as f64, map.height(m - s), map.height(m + s))
                 })
                 .collect();
             let mut outline: Vec<(f64, f64)> = points.iter().map(|&(t, _, up)| (t, up)).collect();
@@ -383,7 +480,7 @@ pub fn figure(
                         .iter()
                         .enumerate()
                         .filter(|(_, m)| m.is_finite())
-                        .map(|(t, m)| (t as f64, transform(*m))),
+                        .map(|(t, m)| (t as f64, map.height(*m))),
                     color.stroke_width(2),
                 ))
                 .map_err(|e| e.to_string())?
@@ -540,6 +637,67 @@ mod tests {
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(text.starts_with("<svg") && text.trim_end().ends_with("</svg>"));
         assert!(text.contains("cops-cg") && text.contains("pocman"));
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn the_thesis_axis_is_log_below_zero_and_linear_above() {
+        let map = YMap::new(
+            YScale {
+                log: true,
+                floor: None,
+            },
+            -422.0,
+            236.0,
+        );
+        // Continuous at 0, log below, linear above, and the positive range as tall as the
+        // negative one.
+        assert_eq!(map.height(0.0), 0.0);
+        assert!((map.height(-99.0) + 2.0).abs() < 1e-12);
+        assert!((map.height(-9.0) + 1.0).abs() < 1e-12);
+        let (h100, h200) = (map.height(100.0), map.height(200.0));
+        assert!((h200 - 2.0 * h100).abs() < 1e-12 && h100 > 0.0);
+        assert!((map.height(236.0) + map.height(-422.0)).abs() < 1e-12);
+        // Without negative values it is the plain linear axis.
+        let positive = YMap::new(
+            YScale {
+                log: true,
+                floor: None,
+            },
+            3.0,
+            236.0,
+        );
+        assert_eq!(positive.height(150.0), 150.0);
+        assert_eq!(
+            YMap::ticks(-422.0, 236.0),
+            [0.0, -1.0, -10.0, -100.0, 50.0, 100.0, 150.0, 200.0]
+        );
+        assert_eq!(YMap::ticks(-0.5, 0.65), [0.0, 0.2, 0.4, 0.6]);
+    }
+
+    #[test]
+    fn the_thesis_axis_labels_values_not_heights() {
+        let dir = std::env::temp_dir().join(format!("cops-symlog-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let values: Vec<f64> = (0..50)
+            .map(|t| -420.0 + 630.0 * f64::from(t) / 49.0)
+            .collect();
+        let run = curves(&[("r", &values)]);
+        let bands = vec![band("cops-cg", &[&run], "r").unwrap()];
+        let path = dir.join("f.svg");
+        let scale = YScale {
+            log: true,
+            floor: None,
+        };
+        figure(&path, "return", &[("pocman".into(), bands)], scale).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        let labels: Vec<f64> = svg.lines().filter_map(|l| l.trim().parse().ok()).collect();
+        for value in [-100.0, -10.0, 0.0, 100.0, 200.0] {
+            assert!(labels.contains(&value), "no tick {value} in {labels:?}");
+        }
+        // No label is a drawn height such as 2.3 (= log10(1 + 200)).
+        assert!(labels.iter().all(|v| v.fract() == 0.0), "{labels:?}");
+        assert!(svg.contains("log below 0, linear above"));
         std::fs::remove_dir_all(dir).unwrap();
     }
 

@@ -157,7 +157,11 @@ fn format_cell(c: &TableCell) -> String {
     let mut text = match c.summary {
         None => "–".to_string(),
         Some(s) => {
-            let core = format!("{:.2} ± {:.2}", s.mean, s.std);
+            let core = if s.n == 1 {
+                format!("{:.2} (1 seed)", s.mean)
+            } else {
+                format!("{:.2} ± {:.2}", s.mean, s.std)
+            };
             if c.bold { format!("**{core}**") } else { core }
         }
     };
@@ -190,16 +194,17 @@ pub fn markdown(experiment: &Experiment, table: &Table, iterations: u64) -> Stri
     );
     let mut out = format!("# {}\n\n", experiment.title);
     out.push_str(&format!(
-        "{} iterations, {} seeds per cell; each cell: mean ± std (n - 1) over seeds of the last \
+        "{} iterations, {} per cell; each cell: mean ± std (n - 1) over seeds of the last \
          iteration's value. Bold: the best mean and every result not significantly different \
-         from it (Welch's t-test, p < 0.05), as the thesis marks its tables. [thesis m ± s, p]: \
+         from it (Welch's t-test, p < 0.05; cells of one seed take no part), as the thesis \
+         marks its tables. [thesis m ± s, p]: \
          the thesis' value and Welch's p of ours against it (the thesis' runs counted as this \
          experiment's seeds; p < 0.05: we differ beyond the error bars).\n",
         iterations,
-        if lo == hi {
-            lo.to_string()
-        } else {
-            format!("{lo}-{hi}")
+        match (lo, hi) {
+            (1, 1) => "1 seed".to_string(),
+            (lo, hi) if lo == hi => format!("{lo} seeds"),
+            (lo, hi) => format!("{lo}-{hi} seeds"),
         }
     ));
     for (metric, grid) in experiment.metrics.iter().zip(&table.cells) {

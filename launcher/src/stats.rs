@@ -55,12 +55,13 @@ pub fn welch(a: &Summary, b: &Summary) -> Option<Welch> {
 }
 
 /// Which of `summaries` to print in bold when higher is better: the best mean, and each
-/// one whose Welch test against the best gives p >= `alpha`.
+/// one whose Welch test against the best gives p >= `alpha`. A cell of one seed has no
+/// spread to test, so it takes no part: it is never bold and never the best.
 pub fn bold_marks(summaries: &[Option<Summary>], alpha: f64) -> Vec<bool> {
     let best = summaries
         .iter()
         .enumerate()
-        .filter_map(|(i, s)| s.filter(|s| s.mean.is_finite()).map(|s| (i, s)))
+        .filter_map(|(i, s)| s.filter(|s| s.mean.is_finite() && s.n > 1).map(|s| (i, s)))
         .max_by(|a, b| a.1.mean.total_cmp(&b.1.mean));
     let Some((best_i, best)) = best else {
         return vec![false; summaries.len()];
@@ -69,7 +70,8 @@ pub fn bold_marks(summaries: &[Option<Summary>], alpha: f64) -> Vec<bool> {
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            i == best_i || s.is_some_and(|s| welch(&s, &best).is_some_and(|w| w.p >= alpha))
+            i == best_i
+                || s.is_some_and(|s| s.n > 1 && welch(&s, &best).is_some_and(|w| w.p >= alpha))
         })
         .collect()
 }
@@ -135,6 +137,16 @@ mod tests {
         // Identical, spread-free results are all best.
         let marks = bold_marks(&[s(1.0, 0.0), s(1.0, 0.0), s(0.5, 0.0)], 0.05);
         assert_eq!(marks, vec![true, true, false]);
+        // A single seed (std 0 by convention) is neither bold nor the best it is tested
+        // against, however high.
+        let one = Some(Summary {
+            n: 1,
+            mean: 3.0,
+            std: 0.0,
+        });
+        let marks = bold_marks(&[s(1.95, 0.1), one, s(2.0, 0.1)], 0.05);
+        assert_eq!(marks, vec![true, false, true]);
+        assert_eq!(bold_marks(&[one, one], 0.05), vec![false, false]);
     }
 
     #[test]

@@ -87,8 +87,8 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 14] = [
         include_str!("../../configs/experiments/kappa-noise.toml"),
     ),
     (
-        "pocman-eta-floor",
-        include_str!("../../configs/experiments/pocman-eta-floor.toml"),
+        "pocman-cops",
+        include_str!("../../configs/experiments/pocman-cops.toml"),
     ),
 ];
 

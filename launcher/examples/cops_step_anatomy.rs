@@ -8,13 +8,14 @@
 //! * `q`: the dual's closed form `q ~ pi_old^(eta/(eta+omega)) exp(Ftilde / (eta+omega))`;
 //! * `shrink`: theta scaled by `eta / (eta + omega)` alone;
 //! * `theta`: theta's closed form `(eta theta + w_theta) / (eta + omega)`, beta kept;
-//! * `beta`: beta's step `w_beta / eta` alone, theta kept;
+//! * `beta`: beta's step alone (`w_beta / eta`, or `w_beta / eta_min` where the config's
+//!   `eta_floor` floors or caps it), theta kept;
 //! * `step`: both (the `beta` line search's candidate at s = 1);
 //! * `linear`: the step's first-order logits `z_old + J (Theta_step - Theta_old)`.
 //!
 //! `cargo run --release -p launcher --example cops_step_anatomy -- [env] [iterations]
 //! [every]` (defaults: pocman, 300, 50); the run itself is COPS-CG with the linear baseline
-//! (Figure 3.7's), seed 1, and its eta floor from the env's config. The pieces are measured
+//! (Figure 3.7's), seed 1, with the env's config (its eta floor too). The pieces are measured
 //! with centred returns as the advantages, the run's own update is the learner's.
 
 use launcher::config::{Overrides, compose};
@@ -91,9 +92,16 @@ fn main() -> anyhow::Result<()> {
             let mut sol = dual.solve((1.0, 0.0));
             let w_fisher_w = dot(&w, &fisher_vector_product(&mut fwd, &w, cfg.cg_damping));
             let eta_min = (w_fisher_w / (2.0 * cfg.kl_bound)).sqrt();
-            let floored = cfg.eta_floor == EtaFloor::Trpo && sol.eta < eta_min;
-            if floored {
-                sol = dual.solve_omega(eta_min, sol.omega);
+            let floored = sol.eta < eta_min && cfg.eta_floor != EtaFloor::None;
+            // The beta step's scale as the learner's floors set it (`q` is not covered).
+            let mut beta_scale = 1.0 / sol.eta;
+            match cfg.eta_floor {
+                EtaFloor::Trpo if floored => {
+                    sol = dual.solve_omega(eta_min, sol.omega);
+                    beta_scale = 1.0 / eta_min;
+                }
+                EtaFloor::Cap if floored => beta_scale = 1.0 / eta_min,
+                _ => {}
             }
             let (eta, omega) = (sol.eta, sol.omega);
             let theta = net.theta_range();
@@ -113,7 +121,7 @@ fn main() -> anyhow::Result<()> {
                 }
                 if beta {
                     for j in 0..theta.start {
-                        p[j] += w[j] / eta;
+                        p[j] += w[j] * beta_scale;
                     }
                 }
                 p
@@ -134,8 +142,8 @@ fn main() -> anyhow::Result<()> {
                 softmax(&z, &mut linear[i * a..(i + 1) * a]);
             }
             println!(
-                "it {it:4}  H {h_old:.3}  eta {eta:.3} omega {omega:.3} (shrink {:.3}, floored \
-                 {floored})",
+                "it {it:4}  H {h_old:.3}  eta {eta:.3} omega {omega:.3} (shrink {:.3}, beta step \
+                 w_beta x {beta_scale:.3}, floored {floored})",
                 eta / (eta + omega)
             );
             for (name, new) in [

@@ -646,6 +646,30 @@ mod tests {
     }
 
     #[test]
+    fn a_cell_of_one_seed_says_so_and_is_not_bold() {
+        let e = Experiment::load("table-3.1").unwrap();
+        let metric = "rollout/disc_return_mean";
+        let cell = |algo: &str, seed| Cell {
+            env: "fvrs-5-5-full".into(),
+            algo: algo.into(),
+            variant: String::new(),
+            seed,
+        };
+        let point = |v: f64| curves(&[(metric, &[0.0, v]), ("policy/entropy", &[1.0, 0.5])]);
+        // TRPO's single seed is the highest value, but it has no spread to test against.
+        let runs = vec![
+            (cell("cops-cg", 1), point(2.1)),
+            (cell("cops-cg", 2), point(1.9)),
+            (cell("trpo", 1), point(2.5)),
+        ];
+        let t = table(&e, &runs);
+        let md = markdown(&e, &t, 600);
+        assert!(md.contains("| trpo | 2.50 (1 seed)"), "{md}");
+        assert!(md.contains("| cops-cg | **2.00 ± 0.14**"), "{md}");
+        assert!(md.contains("600 iterations, 1-2 seeds per cell"), "{md}");
+    }
+
+    #[test]
     fn the_thesis_axis_is_log_below_zero_and_linear_above() {
         let map = YMap::new(
             YScale {

@@ -350,7 +350,7 @@ impl YMap {
         if hi > 0.0 {
             let raw = hi / 5.0;
             let power = 10f64.powf(raw.log10().floor());
-            let step = [1.0, 2.0, 5.0, 10.0]
+            let step = [1.0, 2.0, 5.0]
                 .into_iter()
                 .map(|m| m * power)
                 .find(|&s| s >= raw)
@@ -562,6 +562,17 @@ mod tests {
         }
     }
 
+    /// One Pocman panel of `bands` on the thesis' return axis, as SVG text.
+    fn pocman_figure(dir: &Path, bands: Vec<Band>) -> String {
+        let path = dir.join("f.svg");
+        let scale = YScale {
+            log: true,
+            floor: None,
+        };
+        figure(&path, "return", &[("pocman".into(), bands)], scale).unwrap();
+        std::fs::read_to_string(&path).unwrap()
+    }
+
     #[test]
     fn the_table_marks_the_best_and_the_indistinguishable_and_shows_the_thesis() {
         let e = Experiment::load("table-3.1").unwrap();
@@ -633,13 +644,7 @@ mod tests {
         let b = curves(&[("r", &[-400.0, -50.0, 30.0])]);
         let bands = vec![band("cops-cg", &[&a, &b], "r").unwrap()];
         assert_eq!(bands[0].mean, vec![-450.0, -75.0, 20.0]);
-        let path = dir.join("f.svg");
-        let scale = YScale {
-            log: true,
-            floor: None,
-        };
-        figure(&path, "return", &[("pocman".into(), bands)], scale).unwrap();
-        let text = std::fs::read_to_string(&path).unwrap();
+        let text = pocman_figure(&dir, bands);
         assert!(text.starts_with("<svg") && text.trim_end().ends_with("</svg>"));
         assert!(text.contains("cops-cg") && text.contains("pocman"));
         std::fs::remove_dir_all(dir).unwrap();
@@ -712,14 +717,7 @@ mod tests {
             .map(|t| -420.0 + 630.0 * f64::from(t) / 49.0)
             .collect();
         let run = curves(&[("r", &values)]);
-        let bands = vec![band("cops-cg", &[&run], "r").unwrap()];
-        let path = dir.join("f.svg");
-        let scale = YScale {
-            log: true,
-            floor: None,
-        };
-        figure(&path, "return", &[("pocman".into(), bands)], scale).unwrap();
-        let svg = std::fs::read_to_string(&path).unwrap();
+        let svg = pocman_figure(&dir, vec![band("cops-cg", &[&run], "r").unwrap()]);
         let labels: Vec<f64> = svg.lines().filter_map(|l| l.trim().parse().ok()).collect();
         for value in [-100.0, -10.0, 0.0, 100.0, 200.0] {
             assert!(labels.contains(&value), "no tick {value} in {labels:?}");

@@ -368,6 +368,52 @@ impl YMap {
     }
 }
 
+/// The place in a panel (a corner, the middle of a side, or the centre) whose legend box
+/// (`box_w` x `box_h`, as fractions of the plot) covers the fewest stretches of the curves.
+/// `curves` are polylines in the plot's unit square, x rightwards and y upwards. Ties go to
+/// the corners first, the lower right first of all.
+fn legend_corner(curves: &[Vec<(f64, f64)>], box_w: f64, box_h: f64) -> SeriesLabelPosition {
+    use SeriesLabelPosition as P;
+    let (w, h) = (box_w.clamp(0.0, 1.0), box_h.clamp(0.0, 1.0));
+    let (left, middle_x, right) = ((0.0, w), (0.5 - w / 2.0, 0.5 + w / 2.0), (1.0 - w, 1.0));
+    let (low, middle_y, up) = ((0.0, h), (0.5 - h / 2.0, 0.5 + h / 2.0), (1.0 - h, 1.0));
+    // (x range, y range) of each place's box.
+    let corners = [
+        (P::LowerRight, right, low),
+        (P::UpperRight, right, up),
+        (P::UpperLeft, left, up),
+        (P::LowerLeft, left, low),
+        (P::MiddleRight, right, middle_y),
+        (P::MiddleLeft, left, middle_y),
+        (P::UpperMiddle, middle_x, up),
+        (P::LowerMiddle, middle_x, low),
+        (P::MiddleMiddle, middle_x, middle_y),
+    ];
+    // A segment counts once per box it enters; a steep jump through a box is sampled finely
+    // enough to be seen.
+    const SAMPLES: usize = 16;
+    let covered = |(x0, x1): (f64, f64), (y0, y1): (f64, f64)| {
+        curves
+            .iter()
+            .flat_map(|c| c.windows(2))
+            .filter(|s| {
+                (0..=SAMPLES).any(|k| {
+                    let t = k as f64 / SAMPLES as f64;
+                    let x = s[0].0 + t * (s[1].0 - s[0].0);
+                    let y = s[0].1 + t * (s[1].1 - s[0].1);
+                    (x0..=x1).contains(&x) && (y0..=y1).contains(&y)
+                })
+            })
+            .count()
+    };
+    corners
+        .into_iter()
+        .map(|(corner, xs, ys)| (covered(xs, ys), corner))
+        .min_by_key(|(count, _)| *count)
+        .map(|(_, corner)| corner)
+        .unwrap_or(SeriesLabelPosition::LowerRight)
+}
+
 /// Draws one SVG: a panel per `(title, bands)`, each band a line with a shaded +- std area.
 pub fn figure(
     path: &Path,
@@ -494,11 +540,33 @@ pub fn figure(
                     PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
                 });
         }
+        // The legend goes where it hides the least of the mean curves. Its size is estimated
+        // from plotters' layout: a row of about 14 px per band and 7 px per character.
+        let (x_end, y0, y_span) = ((n - 1) as f64, lo - pad, hi - lo + 2.0 * pad);
+        let unit_curves: Vec<Vec<(f64, f64)>> = bands
+            .iter()
+            .map(|b| {
+                b.mean
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, m)| m.is_finite())
+                    .map(|(t, m)| (t as f64 / x_end, (map.height(*m) - y0) / y_span))
+                    .collect()
+            })
+            .collect();
+        let (plot_w, plot_h) = chart.plotting_area().dim_in_pixel();
+        let longest = bands
+            .iter()
+            .map(|b| b.label.chars().count())
+            .max()
+            .unwrap_or(0);
+        let box_w = (40.0 + 7.0 * longest as f64) / plot_w.max(1) as f64;
+        let box_h = (10.0 + 14.0 * bands.len() as f64) / plot_h.max(1) as f64;
         chart
             .configure_series_labels()
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerRight)
+            .position(legend_corner(&unit_curves, box_w, box_h))
             .draw()
             .map_err(|e| e.to_string())?;
     }
@@ -634,6 +702,42 @@ mod tests {
         assert_eq!(field("plain"), "plain");
         // Entropy is reported but never bold.
         assert!(t.cells[1].iter().flatten().all(|c| !c.bold));
+    }
+
+    #[test]
+    fn the_legend_goes_to_the_corner_the_curves_leave_free() {
+        let line = |from: (f64, f64), to: (f64, f64)| -> Vec<(f64, f64)> {
+            (0..=50)
+                .map(|k| {
+                    let t = k as f64 / 50.0;
+                    (from.0 + t * (to.0 - from.0), from.1 + t * (to.1 - from.1))
+                })
+                .collect()
+        };
+        let corner = |curves: &[Vec<(f64, f64)>]| legend_corner(curves, 0.3, 0.3);
+        // A rising return leaves the lower right free; a falling entropy the upper right.
+        assert_eq!(
+            corner(&[line((0.0, 0.0), (1.0, 1.0))]),
+            SeriesLabelPosition::LowerRight
+        );
+        assert_eq!(
+            corner(&[line((0.0, 1.0), (1.0, 0.0))]),
+            SeriesLabelPosition::UpperRight
+        );
+        // Flat along the bottom, then one steep jump at the end: only the upper left is free,
+        // and the jump, two points far apart, still counts where it passes.
+        let late = vec![(0.0, 0.02), (0.95, 0.02), (1.0, 0.98)];
+        assert_eq!(corner(&[late]), SeriesLabelPosition::UpperLeft);
+        // An X crosses every corner: the middle of a side is free.
+        let x = [line((0.0, 0.0), (1.0, 1.0)), line((0.0, 1.0), (1.0, 0.0))];
+        assert_eq!(corner(&x), SeriesLabelPosition::MiddleRight);
+        // Where every place is crossed, the one crossed least: a level curve through the
+        // middle and the X leave the upper right the least crossed of the places.
+        let mut crowded = x.to_vec();
+        crowded.push(line((0.0, 0.5), (1.0, 0.5)));
+        crowded.push(line((0.0, 0.1), (1.0, 0.1)));
+        crowded.push(line((0.0, 0.8), (0.6, 0.8)));
+        assert_eq!(corner(&crowded), SeriesLabelPosition::UpperRight);
     }
 
     #[test]

@@ -228,6 +228,18 @@ impl launcher::sweep::SweepProgress for SweepLog {
         }
     }
 
+    fn resumed(&self, iterations: u64) {
+        // Done before this sweep started: neither work left nor this sweep's pace.
+        let _ = self.iterations.fetch_update(
+            std::sync::atomic::Ordering::Relaxed,
+            std::sync::atomic::Ordering::Relaxed,
+            |total| Some(total.saturating_sub(iterations)),
+        );
+        if let Some(b) = self.bar.get() {
+            b.dec_length(iterations);
+        }
+    }
+
     fn run_done(&self, name: &str, seconds: f64) {
         if self.bar.get().is_some() {
             return;
@@ -239,7 +251,6 @@ impl launcher::sweep::SweepProgress for SweepLog {
             .iterations_done
             .load(std::sync::atomic::Ordering::Relaxed)
             .max(1);
-        // A resumed run's earlier iterations are not counted: an overestimate, slightly.
         let left = self.started.elapsed().as_secs_f64() / so_far as f64
             * total.saturating_sub(so_far) as f64;
         say!(

@@ -385,7 +385,7 @@ fn run_cell(
     cell: &Cell,
     threads: usize,
     stop: &AtomicBool,
-    on_iteration: &(dyn Fn() + Sync),
+    progress: &dyn SweepProgress,
 ) -> anyhow::Result<bool> {
     let sets: Vec<String> = experiment
         .sets_for(cell)
@@ -424,9 +424,14 @@ fn run_cell(
     }
     let mut child = command.spawn()?;
     let stdout = child.stdout.take().expect("piped");
+    let mut first = true;
     for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-        if line.starts_with("iter ") {
-            on_iteration();
+        if let Some(iteration) = learner::metrics::ProgressLine::iteration_of_text(&line) {
+            // A resumed run's first line numbers the iterations it had done before.
+            if std::mem::take(&mut first) && iteration > 0 {
+                progress.resumed(iteration);
+            }
+            progress.iteration();
         }
         if stop.load(Ordering::Relaxed) {
             // SAFETY: kill(2) on our own, not yet reaped child.
@@ -466,6 +471,9 @@ pub trait SweepProgress: Sync {
     fn start(&self, _runs: usize, _iterations: u64) {}
     /// After each iteration of any run.
     fn iteration(&self) {}
+    /// A run resumed from its checkpoint with `iterations` already done; they will not be
+    /// reported by `iteration`.
+    fn resumed(&self, _iterations: u64) {}
     /// A run finished (its metrics are in the results), after `seconds` of wall time.
     fn run_done(&self, _name: &str, _seconds: f64) {}
 }
@@ -524,8 +532,7 @@ pub fn reproduce(
                         return;
                     };
                     let started = std::time::Instant::now();
-                    let on_iteration = || progress.iteration();
-                    match run_cell(experiment, options, &cell, threads, stop, &on_iteration) {
+                    match run_cell(experiment, options, &cell, threads, stop, progress) {
                         Ok(true) => {
                             ran.fetch_add(1, Ordering::Relaxed);
                             progress.run_done(&cell.dir_name(), started.elapsed().as_secs_f64());

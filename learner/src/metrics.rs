@@ -179,6 +179,15 @@ impl ProgressLine {
         }
     }
 
+    /// The iteration a line of the `text` form reports; `None` for any other line.
+    pub fn iteration_of_text(line: &str) -> Option<u64> {
+        line.strip_prefix("iter ")?
+            .split_whitespace()
+            .next()?
+            .parse()
+            .ok()
+    }
+
     /// The plain one-line form, for logs and pipes.
     pub fn text(&self) -> String {
         format!(
@@ -191,5 +200,40 @@ impl ProgressLine {
             self.kl,
             self.seconds
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ProgressLine;
+
+    #[test]
+    fn the_text_line_gives_back_its_iteration_and_other_lines_none() {
+        for iteration in [0, 7, 999, 12_345] {
+            let line = ProgressLine {
+                iteration,
+                iterations: 20_000,
+                env_steps: 5000 * iteration,
+                return_mean: -1.5,
+                disc_return_mean: 0.25,
+                entropy: 1.2,
+                kl: 0.004,
+                steps_per_s: 1e5,
+                seconds: 0.3,
+            };
+            assert_eq!(
+                ProgressLine::iteration_of_text(&line.text()),
+                Some(iteration)
+            );
+        }
+        for other in [
+            "",
+            "iter",
+            "iter x  steps 5",
+            "resumed from iter 5",
+            " iter 5",
+        ] {
+            assert_eq!(ProgressLine::iteration_of_text(other), None, "{other:?}");
+        }
     }
 }

@@ -33,7 +33,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 14] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 15] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -89,6 +89,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 14] = [
     (
         "pocman-cops",
         include_str!("../../configs/experiments/pocman-cops.toml"),
+    ),
+    (
+        "cops-probes",
+        include_str!("../../configs/experiments/cops-probes.toml"),
     ),
 ];
 

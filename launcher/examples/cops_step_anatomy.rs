@@ -14,9 +14,10 @@
 //! * `linear`: the step's first-order logits `z_old + J (Theta_step - Theta_old)`.
 //!
 //! `cargo run --release -p launcher --example cops_step_anatomy -- [env] [iterations]
-//! [every]` (defaults: pocman, 300, 50); the run itself is COPS-CG with the linear baseline
-//! (Figure 3.7's), seed 1, with the env's config (its eta floor too). The pieces are measured
-//! with centred returns as the advantages, the run's own update is the learner's.
+//! [every] [baseline]` (defaults: pocman, 300, 50, linear: Figure 3.7's; Table 3.1's is
+//! `none`); the run itself is COPS-CG with that baseline, seed 1, with the env's config (its
+//! eta floor too). The pieces are measured with centred returns as the advantages, the run's
+//! own update is the learner's.
 
 use launcher::config::{Overrides, compose};
 use launcher::run::InProcessRun;
@@ -49,12 +50,13 @@ fn main() -> anyhow::Result<()> {
     let env = args.first().map_or("pocman", String::as_str);
     let iterations: u64 = args.get(1).map_or(Ok(300), |s| s.parse())?;
     let every: u64 = args.get(2).map_or(Ok(50), |s| s.parse())?;
+    let baseline = args.get(3).map_or("linear", String::as_str);
     let config = compose(&Overrides {
         env: Some(env.into()),
         algo: Some(Algo::CopsCg),
         iterations: Some(iterations),
         seed: Some(1),
-        sets: vec!["algorithm.baseline=\"linear\"".into()],
+        sets: vec![format!("algorithm.baseline={baseline:?}")],
         ..Overrides::default()
     })?;
     let mut run = InProcessRun::start(&config, 1)?;

@@ -16,6 +16,9 @@
 //! name = "rollout/disc_return_mean"
 //! label = "discounted return"
 //! best = "max"                                    # or "none"; `above = x` counts seeds > x
+//! at = [50, 100, 250]                             # the course of the run (optional): means
+//! window = 100                                    # there, over the last 100 iterations,
+//! first_above = 0.0                               # and when each seed first passes 0
 //! [figure]
 //! metrics = ["rollout/disc_return_mean", "policy/entropy"]
 //! symlog = false                                  # returns: log below 0, linear above
@@ -118,11 +121,26 @@ pub struct MetricSpec {
     /// Also count the seeds whose final value is above this.
     #[serde(default)]
     pub above: Option<f64>,
+    /// The course of the run, in a table of its own per env: the mean over seeds at these
+    /// iterations (0-based),
+    #[serde(default)]
+    pub at: Vec<u64>,
+    /// each seed's mean over its last `window` iterations (mean +- std over seeds),
+    #[serde(default)]
+    pub window: Option<u64>,
+    /// and the first iteration at which a seed's value is above this (the range over seeds).
+    #[serde(default)]
+    pub first_above: Option<f64>,
 }
 
 impl MetricSpec {
     pub fn label(&self) -> &str {
         self.label.as_deref().unwrap_or(&self.name)
+    }
+
+    /// Whether the table follows the runs' course (`at`, `window` or `first_above`).
+    pub fn follows_course(&self) -> bool {
+        !self.at.is_empty() || self.window.is_some() || self.first_above.is_some()
     }
 }
 
@@ -249,6 +267,21 @@ impl Experiment {
         for algo in &self.algos {
             if let Err(e) = algo.parse::<learner::Algo>() {
                 return fail(format!("algos: {e}"));
+            }
+        }
+        for metric in &self.metrics {
+            if let Some(&it) = metric.at.iter().find(|&&it| it >= self.iterations) {
+                return fail(format!(
+                    "metrics `{}`: at = {it} is past the last iteration ({})",
+                    metric.name,
+                    self.iterations - 1
+                ));
+            }
+            if metric.window.is_some_and(|w| w == 0 || w > self.iterations) {
+                return fail(format!(
+                    "metrics `{}`: window must be 1 to {} iterations",
+                    metric.name, self.iterations
+                ));
             }
         }
         // A thesis value under a name no table row has would be silently left out.
@@ -439,6 +472,24 @@ mod tests {
         std::fs::write(
             &path,
             format!("{base}[thesis.\"trpo/v\".fvrs-5-5-full]\n\"policy/entropy\" = [1.0, 0.1]\n"),
+        )
+        .unwrap();
+        assert!(Experiment::load(path.to_str().unwrap()).is_ok());
+        // The course of a run only within the run: iterations are 0, 1 and 2.
+        for (course, says) in [
+            ("at = [1, 3]", "at = 3"),
+            ("window = 0", "window"),
+            ("window = 4", "window"),
+        ] {
+            std::fs::write(&path, format!("{base}{course}\n")).unwrap();
+            let e = Experiment::load(path.to_str().unwrap())
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(says) && !e.contains('\n'), "{e}");
+        }
+        std::fs::write(
+            &path,
+            format!("{base}at = [0, 2]\nwindow = 3\nfirst_above = 0.5\n"),
         )
         .unwrap();
         assert!(Experiment::load(path.to_str().unwrap()).is_ok());

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use crate::experiment::{Best, Cell, Experiment};
+use crate::experiment::{Best, Cell, Experiment, MetricSpec};
 use crate::stats::{Summary, bold_marks, summarize, welch};
 
 /// One run's metrics.csv, column by column.
@@ -100,6 +100,59 @@ pub struct Table {
     pub envs: Vec<String>,
     /// Per metric of the experiment, `[row][env]`.
     pub cells: Vec<Vec<Vec<TableCell>>>,
+    /// The course of the runs, laid out as `cells` (empty where the metric asks for none).
+    pub course: Vec<Vec<Vec<Course>>>,
+}
+
+/// A cell's runs over their course, as the metric's `at`, `window` and `first_above` ask.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Course {
+    /// Per `at` iteration, over the seeds that got there.
+    pub at: Vec<Option<Summary>>,
+    /// Each seed's mean over its last `window` iterations, summarised over seeds.
+    pub window: Option<Summary>,
+    /// The first iteration above `first_above` of each seed that got there, and how many
+    /// seeds there are.
+    pub first_above: Option<(Vec<u64>, usize)>,
+}
+
+impl Course {
+    fn of(metric: &MetricSpec, series: &[&Vec<f64>]) -> Self {
+        let at = metric
+            .at
+            .iter()
+            .map(|&it| {
+                let values: Vec<f64> = series
+                    .iter()
+                    .filter_map(|s| s.get(it as usize).copied())
+                    .collect();
+                (!values.is_empty()).then(|| summarize(&values))
+            })
+            .collect();
+        let window = metric.window.and_then(|w| {
+            let means: Vec<f64> = series
+                .iter()
+                .filter(|s| !s.is_empty())
+                .map(|s| {
+                    let tail = &s[s.len().saturating_sub(w as usize)..];
+                    tail.iter().sum::<f64>() / tail.len() as f64
+                })
+                .collect();
+            (!means.is_empty()).then(|| summarize(&means))
+        });
+        let first_above = metric.first_above.map(|x| {
+            let firsts = series
+                .iter()
+                .filter_map(|s| s.iter().position(|&v| v > x).map(|i| i as u64))
+                .collect();
+            (firsts, series.len())
+        });
+        Self {
+            at,
+            window,
+            first_above,
+        }
+    }
 }
 
 /// Builds the table of `experiment` from the curves of its finished runs.
@@ -150,7 +203,98 @@ pub fn table(experiment: &Experiment, runs: &[(Cell, Curves)]) -> Table {
             grid
         })
         .collect();
-    Table { rows, envs, cells }
+    let course = experiment
+        .metrics
+        .iter()
+        .map(|metric| {
+            if !metric.follows_course() {
+                return Vec::new();
+            }
+            rows.iter()
+                .map(|row| {
+                    envs.iter()
+                        .map(|env| {
+                            let series: Vec<&Vec<f64>> = runs
+                                .iter()
+                                .filter(|(c, _)| c.row() == *row && c.env == *env)
+                                .filter_map(|(_, curves)| curves.columns.get(&metric.name))
+                                .collect();
+                            Course::of(metric, &series)
+                        })
+                        .collect()
+                })
+                .collect()
+        })
+        .collect();
+    Table {
+        rows,
+        envs,
+        cells,
+        course,
+    }
+}
+
+/// The course tables of one metric, one per env: a column per `at` iteration, then the
+/// window's mean, then the first iteration above the threshold.
+fn course_markdown(metric: &MetricSpec, table: &Table, course: &[Vec<Course>]) -> String {
+    let mut head: Vec<String> = metric.at.iter().map(|it| format!("it. {it}")).collect();
+    if let Some(w) = metric.window {
+        head.push(format!("last {w} its."));
+    }
+    if let Some(x) = metric.first_above {
+        head.push(format!("first above {x}"));
+    }
+    let mut out = String::new();
+    for (e, env) in table.envs.iter().enumerate() {
+        out.push_str(&format!(
+            "\n### {} over the run, {env} (mean over seeds; last iterations: mean ± std of each \
+             seed's mean)\n\n",
+            metric.label()
+        ));
+        out.push_str(&format!("| | {} |\n", head.join(" | ")));
+        out.push_str(&format!("|---|{}\n", "---|".repeat(head.len())));
+        for (row, cells) in table.rows.iter().zip(course) {
+            let c = &cells[e];
+            let mut texts: Vec<String> =
+                c.at.iter()
+                    .map(|s| s.map_or("–".into(), |s| format!("{:.2}", s.mean)))
+                    .collect();
+            if metric.window.is_some() {
+                texts.push(c.window.map_or("–".into(), |s| {
+                    if s.n == 1 {
+                        format!("{:.2} (1 seed)", s.mean)
+                    } else {
+                        format!("{:.2} ± {:.2}", s.mean, s.std)
+                    }
+                }));
+            }
+            if let Some((firsts, n)) = &c.first_above {
+                texts.push(first_above_text(firsts, *n));
+            }
+            out.push_str(&format!("| {row} | {} |\n", texts.join(" | ")));
+        }
+    }
+    out
+}
+
+/// `it. 30-35`, `it. 40, 1 of 5 never`, `never`; `–` without runs.
+fn first_above_text(firsts: &[u64], seeds: usize) -> String {
+    let (Some(lo), Some(hi)) = (firsts.iter().min(), firsts.iter().max()) else {
+        return if seeds == 0 {
+            "–".into()
+        } else {
+            "never".into()
+        };
+    };
+    let mut text = if lo == hi {
+        format!("it. {lo}")
+    } else {
+        format!("it. {lo}-{hi}")
+    };
+    if firsts.len() < seeds {
+        text.push_str(&format!(", {} of {seeds} never", seeds - firsts.len()));
+    }
+    text
 }
 
 fn format_cell(c: &TableCell) -> String {
@@ -214,6 +358,11 @@ pub fn markdown(experiment: &Experiment, table: &Table, iterations: u64) -> Stri
         for (row, cells) in table.rows.iter().zip(grid) {
             let texts: Vec<String> = cells.iter().map(format_cell).collect();
             out.push_str(&format!("| {row} | {} |\n", texts.join(" | ")));
+        }
+    }
+    for (metric, course) in experiment.metrics.iter().zip(&table.course) {
+        if metric.follows_course() {
+            out.push_str(&course_markdown(metric, table, course));
         }
     }
     out
@@ -738,6 +887,54 @@ mod tests {
         crowded.push(line((0.0, 0.1), (1.0, 0.1)));
         crowded.push(line((0.0, 0.8), (0.6, 0.8)));
         assert_eq!(corner(&crowded), SeriesLabelPosition::UpperRight);
+    }
+
+    #[test]
+    fn the_course_table_gives_means_at_iterations_the_last_window_and_the_first_passing() {
+        let e: Experiment = toml::from_str(
+            "title = \"t\"\nseeds = 2\niterations = 5\nenvs = [\"pocman\"]\n\
+             algos = [\"cops-cg\", \"trpo\"]\n[[metrics]]\nname = \"r\"\nlabel = \"return\"\n\
+             at = [1, 3]\nwindow = 2\nfirst_above = 0.0\n[[metrics]]\nname = \"h\"\n",
+        )
+        .unwrap();
+        let run = |algo: &str, seed, values: &[f64]| {
+            let cell = Cell {
+                env: "pocman".into(),
+                algo: algo.into(),
+                variant: String::new(),
+                seed,
+            };
+            (
+                cell,
+                curves(&[("r", values), ("h", &vec![1.0; values.len()])]),
+            )
+        };
+        let runs = [
+            run("cops-cg", 1, &[-5.0, -3.0, 1.0, 2.0, 4.0]),
+            run("cops-cg", 2, &[-5.0, -1.0, -2.0, 3.0, 5.0]),
+            // One seed never passes 0; one stopped after 2 iterations (only at 1 counts it).
+            run("trpo", 1, &[-5.0, -4.0, -3.0, -2.0, -1.0]),
+            run("trpo", 2, &[1.0, 2.0]),
+        ];
+        let md = markdown(&e, &table(&e, &runs), 5);
+        assert!(md.contains("### return over the run, pocman"), "{md}");
+        assert!(
+            md.contains("| | it. 1 | it. 3 | last 2 its. | first above 0 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| cops-cg | -2.00 | 2.50 | 3.50 ± 0.71 | it. 2-3 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| trpo | -1.00 | -2.00 | 0.00 ± 2.12 | it. 0, 1 of 2 never |"),
+            "{md}"
+        );
+        // A metric that asks for no course gets no course table.
+        assert!(!md.contains("h over the run"), "{md}");
+        assert_eq!(first_above_text(&[], 3), "never");
+        assert_eq!(first_above_text(&[], 0), "–");
+        assert_eq!(first_above_text(&[7, 7], 2), "it. 7");
     }
 
     #[test]

@@ -246,9 +246,13 @@ fn course_markdown(metric: &MetricSpec, table: &Table, course: &[Vec<Course>]) -
     }
     let mut out = String::new();
     for (e, env) in table.envs.iter().enumerate() {
+        let window = if metric.window.is_some() {
+            "; last iterations: mean ± std of each seed's mean"
+        } else {
+            ""
+        };
         out.push_str(&format!(
-            "\n### {} over the run, {env} (mean over seeds; last iterations: mean ± std of each \
-             seed's mean)\n\n",
+            "\n### {} over the run, {env} (mean over seeds{window})\n\n",
             metric.label()
         ));
         out.push_str(&format!("| | {} |\n", head.join(" | ")));

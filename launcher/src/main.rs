@@ -82,7 +82,7 @@ enum Tool {
     Reproduce {
         /// table-3.1, table-3.2, table-3.3, figure-3.2, figure-3.7, grid-search,
         /// spec-choices, cops-longer, sensor-range, rejected-steps, cg-damping, gd-settings,
-        /// kappa-noise, pocman-cops, or a file.
+        /// kappa-noise, pocman-cops, cops-probes, or a file.
         experiment: String,
         /// Seeds per cell (1..=N) instead of the experiment's.
         #[arg(long)]
@@ -105,6 +105,9 @@ enum Tool {
         /// Only write the table and figures of the runs finished so far.
         #[arg(long)]
         report_only: bool,
+        /// Only say which runs are finished, under way and still to run; change nothing.
+        #[arg(long, conflicts_with = "report_only")]
+        status: bool,
         /// Runs only the matching cells, e.g. `--only env=pocman-cnn --only variant=linear`
         /// (keys env, algo, variant, seed; comma-separated values; repeatable).
         #[arg(long, value_name = "KEY=VALUE")]
@@ -261,6 +264,40 @@ impl launcher::sweep::SweepProgress for SweepLog {
     }
 }
 
+/// `reproduce --status`: counts, then the runs under way and the missing ones by cell.
+fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> anyhow::Result<()> {
+    let s = launcher::sweep::status(e, options)?;
+    let copy = if s.to_copy.is_empty() {
+        String::new()
+    } else {
+        format!(
+            ", {} to copy from identical runs of other experiments",
+            s.to_copy.len()
+        )
+    };
+    say!(
+        "{}: {picked} runs in {}: {} finished, {} under way, {} to run{copy}",
+        e.title,
+        options.results.display(),
+        s.finished,
+        s.under_way.len(),
+        s.to_run.len()
+    );
+    for (cell, rows) in &s.under_way {
+        say!(
+            "under way: {} ({rows} of {} iterations)",
+            cell.dir_name(),
+            options.iterations
+        );
+    }
+    for (what, cells) in [("to run", &s.to_run), ("to copy", &s.to_copy)] {
+        for line in launcher::sweep::group_cells(cells) {
+            say!("{what}: {line}");
+        }
+    }
+    Ok(())
+}
+
 /// `42 s`, `9.4 min` or `2.3 h`.
 fn duration(seconds: f64) -> String {
     if seconds < 90.0 {
@@ -354,6 +391,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             results,
             sets,
             report_only,
+            status,
             only,
         } => {
             let e = Experiment::load(&experiment)?;
@@ -370,6 +408,9 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             let cells = e.cells(options.seeds);
             options.only = CellFilter::parse(&only, &cells).map_err(ConfigError)?;
             let picked = cells.iter().filter(|c| options.only.matches(c)).count();
+            if status {
+                return sweep_status(&e, &options, picked);
+            }
             say!(
                 "{}: {} runs{} ({} seeds, {} iterations), {} at a time; results in {}",
                 e.title,

@@ -360,6 +360,84 @@ fn finished(options: &SweepOptions, cell: &Cell) -> PathBuf {
         .join("metrics.csv.gz")
 }
 
+/// Where a sweep stands (`reproduce --status`), over the cells `--only` picks.
+#[derive(Debug, Default)]
+pub struct SweepStatus {
+    pub finished: usize,
+    /// Started, not finished: each with the iterations its metrics hold so far (it resumes
+    /// from its last checkpoint, at or before them).
+    pub under_way: Vec<(Cell, u64)>,
+    /// Missing, and an identical run of another experiment will be copied for it.
+    pub to_copy: Vec<Cell>,
+    pub to_run: Vec<Cell>,
+}
+
+/// What is finished, under way and missing, without running or changing anything.
+pub fn status(experiment: &Experiment, options: &SweepOptions) -> anyhow::Result<SweepStatus> {
+    let others = other_runs(options);
+    let mut status = SweepStatus::default();
+    for cell in experiment.cells(options.seeds) {
+        if !options.only.matches(&cell) {
+            continue;
+        }
+        if finished(options, &cell).exists() {
+            status.finished += 1;
+            continue;
+        }
+        let work = options.work.join(cell.dir_name());
+        if work.join("config.toml").exists() {
+            let rows = std::fs::read_to_string(work.join("metrics.csv"))
+                .map_or(0, |text| text.lines().count().saturating_sub(1));
+            status.under_way.push((cell, rows as u64));
+            continue;
+        }
+        let config = identity(&cell_config(experiment, options, &cell)?);
+        if others.iter().any(|(c, _)| *c == config) {
+            status.to_copy.push(cell);
+        } else {
+            status.to_run.push(cell);
+        }
+    }
+    Ok(status)
+}
+
+/// Cells grouped by env and row, in order, with their seeds: `pocman  trpo/linear: seeds
+/// 1-3, 5`.
+pub fn group_cells(cells: &[Cell]) -> Vec<String> {
+    let mut groups: Vec<((String, String), Vec<u64>)> = Vec::new();
+    for c in cells {
+        let key = (c.env.clone(), c.row());
+        match groups.last_mut() {
+            Some((k, seeds)) if *k == key => seeds.push(c.seed),
+            _ => groups.push((key, vec![c.seed])),
+        }
+    }
+    groups
+        .into_iter()
+        .map(|((env, row), mut seeds)| {
+            seeds.sort_unstable();
+            let mut spans: Vec<String> = Vec::new();
+            let mut i = 0;
+            while i < seeds.len() {
+                let mut j = i;
+                while j + 1 < seeds.len() && seeds[j + 1] == seeds[j] + 1 {
+                    j += 1;
+                }
+                spans.push(if j > i + 1 {
+                    format!("{}-{}", seeds[i], seeds[j])
+                } else if j == i + 1 {
+                    format!("{}, {}", seeds[i], seeds[j])
+                } else {
+                    seeds[i].to_string()
+                });
+                i = j + 1;
+            }
+            let word = if seeds.len() == 1 { "seed" } else { "seeds" };
+            format!("{env}  {row}: {word} {}", spans.join(", "))
+        })
+        .collect()
+}
+
 /// What a sweep did.
 #[derive(Debug, Default)]
 pub struct SweepReport {
@@ -588,6 +666,33 @@ pub fn finished_runs(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cells_are_grouped_by_env_and_row_with_their_seeds_in_spans() {
+        let cell = |env: &str, algo: &str, seed| Cell {
+            env: env.into(),
+            algo: algo.into(),
+            variant: "linear".into(),
+            seed,
+        };
+        let cells = [
+            cell("pocman", "trpo", 1),
+            cell("pocman", "trpo", 2),
+            cell("pocman", "trpo", 3),
+            cell("pocman", "trpo", 5),
+            cell("pocman", "trpo", 7),
+            cell("pocman", "trpo", 8),
+            cell("pocman-cnn", "trpo", 4),
+        ];
+        assert_eq!(
+            group_cells(&cells),
+            [
+                "pocman  trpo/linear: seeds 1-3, 5, 7, 8",
+                "pocman-cnn  trpo/linear: seed 4"
+            ]
+        );
+        assert!(group_cells(&[]).is_empty());
+    }
 
     #[test]
     fn only_picks_the_cells_matching_every_key_named() {

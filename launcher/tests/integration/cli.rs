@@ -978,6 +978,26 @@ fn reproduce_only_runs_the_picked_cells_and_names_a_bad_pick() {
     // The table shows what has run.
     let table = std::fs::read_to_string(root.join("tiny-experiment/table.md")).unwrap();
     assert!(table.contains("| trpo | "), "{table}");
+    // --status says what is finished, under way (here a started run's directory with two
+    // iterations of metrics) and to run, and changes nothing.
+    let started = root.join("tiny-experiment/.work/fvrs-5-5-full__cops-cg__s1");
+    std::fs::create_dir_all(&started).unwrap();
+    std::fs::write(started.join("config.toml"), "").unwrap();
+    std::fs::write(started.join("metrics.csv"), "iteration\n0\n1\n").unwrap();
+    let status = reproduce(&tiny_experiment(), &root, &["--status"]);
+    let text = String::from_utf8_lossy(&status.stdout);
+    assert!(status.status.success(), "{text}");
+    for line in [
+        ": 4 runs in ",
+        ": 1 finished, 1 under way, 2 to run",
+        "under way: fvrs-5-5-full__cops-cg__s1 (2 of 4 iterations)",
+        "to run: fvrs-5-5-full  cops-cg: seed 2",
+        "to run: fvrs-5-5-full  trpo: seed 1",
+    ] {
+        assert!(text.contains(line), "{line:?} in {text}");
+    }
+    std::fs::remove_dir_all(&started).unwrap();
+    assert_eq!(std::fs::read_dir(&runs).unwrap().count(), 1);
     // A value the sweep does not have is a one-line error naming it; nothing runs.
     let bad = reproduce(&tiny_experiment(), &root, &["--only", "algo=tnpg"]);
     assert_usage_error(&bad, "`tnpg` is not in this sweep (it has: cops-cg, trpo)");

@@ -7,8 +7,8 @@
 //!
 //! * `COPS_FAULTS=each-once`: the first seven batches each carry one fault (wrong protocol
 //!   version, wrong spec hash, lengths that do not add up, an action out of range, a NaN
-//!   reward, a stale policy version, a behaviour probability that disagrees), each on a
-//!   slot not damaged before, then all is well. `COPS_FAULTS=nan-slot-0`: every batch of slot 0 has a NaN reward.
+//!   reward, a stale policy version, a behaviour probability that disagrees), each on an
+//!   (iteration, slot) not damaged before, then all is well. `COPS_FAULTS=nan-slot-0`: every batch of slot 0 has a NaN reward.
 //! * `COPS_FAULTY_ACTORS=0,2`: which actor ids misbehave (default: all).
 
 use std::collections::{HashSet, VecDeque};
@@ -57,8 +57,11 @@ enum Plan {
 struct Faulty {
     inner: IceoryxActor,
     plan: Plan,
-    /// Slots damaged so far: a sequence puts each fault on a different slot.
-    damaged: HashSet<u32>,
+    /// (iteration, slot) pairs damaged so far: a sequence puts each fault on another one, so
+    /// that a slot sent again after its rejection goes through. (Keyed by slot alone, the
+    /// seventh fault waited for a slot number this actor had not had yet, which under load
+    /// could take longer than the run.)
+    damaged: HashSet<(u64, u32)>,
 }
 
 fn reborrow<'b>(b: &'b mut SlotBatchMut<'_>) -> SlotBatchMut<'b> {
@@ -96,7 +99,11 @@ impl ActorTransport for Faulty {
         fill: &mut dyn FnMut(SlotBatchMut<'_>),
     ) -> Result<(), TransportError> {
         let fault = match &mut self.plan {
-            Plan::Sequence(faults) if self.damaged.insert(shape.meta.slot) => faults.pop_front(),
+            Plan::Sequence(faults)
+                if self.damaged.insert((shape.meta.iteration, shape.meta.slot)) =>
+            {
+                faults.pop_front()
+            }
             Plan::Sequence(_) => None,
             Plan::NanSlot0 => (shape.meta.slot == 0).then_some(Fault::NanReward),
             Plan::Honest => None,

@@ -93,7 +93,10 @@ fn tempdir(name: &str) -> PathBuf {
     dir
 }
 
-/// A small RockSample run: `extra` flags, in `dir`.
+/// A small RockSample run: `extra` flags, in `dir`. 20 iterations of 8 slots: enough that
+/// one actor of three, on a loaded machine, still gets the 7 slots plus resends that
+/// `COPS_FAULTS=each-once` needs (with 10, one run in about 15 left it 17 slots and 5
+/// faults).
 fn small_run(dir: &std::path::Path, extra: &[&str]) -> Command {
     let mut command = Command::new(binary("launcher"));
     command
@@ -101,7 +104,7 @@ fn small_run(dir: &std::path::Path, extra: &[&str]) -> Command {
             "--env",
             "rocksample-4-4",
             "--iterations",
-            "10",
+            "20",
             "--seed",
             "5",
         ])

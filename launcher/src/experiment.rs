@@ -455,44 +455,30 @@ mod tests {
         assert!(e.contains("ppo") && !e.contains('\n'), "{e}");
         // A thesis value no row would show: a variant's row is `algo/variant`.
         let base = "title = \"x\"\nseeds = 2\niterations = 3\nenvs = [\"fvrs-5-5-full\"]\nalgos = [\"trpo\"]\n[[variants]]\nname = \"v\"\n[[metrics]]\nname = \"policy/entropy\"\n";
-        for (thesis, names) in [
+        // Each snippet ends the file: a thesis section, or keys of the last metric.
+        let loads = |snippet: &str| {
+            std::fs::write(&path, format!("{base}{snippet}\n")).unwrap();
+            Experiment::load(path.to_str().unwrap())
+        };
+        for (snippet, names) in [
             ("[thesis.trpo.fvrs-5-5-full]", "thesis.trpo"),
             ("[thesis.\"trpo/v\".fvrs-5-7-full]", "fvrs-5-7-full"),
             (
                 "[thesis.\"trpo/v\".fvrs-5-5-full]\n\"x/y\" = [1.0, 0.1]",
                 "x/y",
             ),
-        ] {
-            std::fs::write(&path, format!("{base}{thesis}\n")).unwrap();
-            let e = Experiment::load(path.to_str().unwrap())
-                .unwrap_err()
-                .to_string();
-            assert!(e.contains(names) && !e.contains('\n'), "{e}");
-        }
-        std::fs::write(
-            &path,
-            format!("{base}[thesis.\"trpo/v\".fvrs-5-5-full]\n\"policy/entropy\" = [1.0, 0.1]\n"),
-        )
-        .unwrap();
-        assert!(Experiment::load(path.to_str().unwrap()).is_ok());
-        // The course of a run only within the run: iterations are 0, 1 and 2.
-        for (course, says) in [
+            // The course of a run only within the run: iterations are 0, 1 and 2.
             ("at = [1, 3]", "at = 3"),
             ("window = 0", "window"),
             ("window = 4", "window"),
         ] {
-            std::fs::write(&path, format!("{base}{course}\n")).unwrap();
-            let e = Experiment::load(path.to_str().unwrap())
-                .unwrap_err()
-                .to_string();
-            assert!(e.contains(says) && !e.contains('\n'), "{e}");
+            let e = loads(snippet).unwrap_err().to_string();
+            assert!(e.contains(names) && !e.contains('\n'), "{e}");
         }
-        std::fs::write(
-            &path,
-            format!("{base}at = [0, 2]\nwindow = 3\nfirst_above = 0.5\n"),
-        )
-        .unwrap();
-        assert!(Experiment::load(path.to_str().unwrap()).is_ok());
+        assert!(
+            loads("[thesis.\"trpo/v\".fvrs-5-5-full]\n\"policy/entropy\" = [1.0, 0.1]").is_ok()
+        );
+        assert!(loads("at = [0, 2]\nwindow = 3\nfirst_above = 0.5").is_ok());
         assert!(
             Experiment::load("table-9.9")
                 .unwrap_err()

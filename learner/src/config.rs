@@ -196,6 +196,12 @@ pub struct AlgorithmConfig {
     pub cma_sigma0: f64,
     pub cma_lambda: usize,
     pub cma_separable: bool,
+    /// Initial theta (the output layer) uniform in `[-limit, limit]` instead of
+    /// Glorot-uniform: the COPOS code's `U(-0.1, 0.1)`, which starts from a nearly uniform
+    /// policy. Absent: Glorot, the spec's (rllab's) choice. Not written when absent, so
+    /// configs that never set it resolve as before.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub theta_init_limit: Option<f64>,
 }
 
 impl Default for AlgorithmConfig {
@@ -227,6 +233,7 @@ impl Default for AlgorithmConfig {
             cma_sigma0: 1.0,
             cma_lambda: 0,
             cma_separable: false,
+            theta_init_limit: None,
         }
     }
 }
@@ -299,6 +306,11 @@ impl AlgorithmConfig {
         }
         if !(self.cops_gd_l2.is_finite() && self.cops_gd_l2 >= 0.0) {
             return fail("algorithm.cops_gd_l2", "a finite number >= 0");
+        }
+        if let Some(limit) = self.theta_init_limit
+            && !(limit.is_finite() && limit > 0.0)
+        {
+            return fail("algorithm.theta_init_limit", "a finite positive number");
         }
         if self.cem_n_samples == 0 {
             return fail("algorithm.cem_n_samples", "at least 1");

@@ -92,7 +92,10 @@ impl Learner {
         config.validate()?;
         sampling.validate()?;
         let network = Network::new(network, spec.input_dim, spec.n_actions)?;
-        let mut params = network.init(&mut stream_rng(seed, &[INIT_STREAM]));
+        let mut params = network.init_with_theta_limit(
+            &mut stream_rng(seed, &[INIT_STREAM]),
+            config.theta_init_limit,
+        );
         to_f32_grid(&mut params);
         let baseline = Baseline::new(config.baseline, config.baseline_fit, network.n_params());
         let strategy = Strategy::for_config(&config, &params);
@@ -543,5 +546,61 @@ impl Learner {
             cg_residual: f64::NAN,
             non_finite_updates: self.non_finite_updates,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::EnvSpec;
+
+    fn learner(config: AlgorithmConfig) -> Result<Learner, LearnerError> {
+        let spec = EnvSpec {
+            id: "test".into(),
+            input_dim: 5,
+            n_actions: 3,
+            discount: 0.9,
+            horizon: Some(10),
+            reward_scale: 1.0,
+        };
+        Learner::new(
+            spec,
+            &NetworkConfig::default(),
+            config,
+            SamplingConfig::default(),
+            7,
+        )
+    }
+
+    #[test]
+    fn theta_init_limit_sets_only_the_initial_theta() {
+        let glorot = learner(AlgorithmConfig::default()).unwrap();
+        let small = learner(AlgorithmConfig {
+            theta_init_limit: Some(0.05),
+            ..AlgorithmConfig::default()
+        })
+        .unwrap();
+        let theta = glorot.network().theta_range();
+        assert_eq!(
+            glorot.params()[..theta.start],
+            small.params()[..theta.start]
+        );
+        assert!(
+            small.params()[theta.clone()]
+                .iter()
+                .all(|v| v.abs() <= 0.05)
+        );
+        let glorot_max = glorot.params()[theta]
+            .iter()
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(glorot_max > 0.3, "Glorot's theta is wider ({glorot_max})");
+        let bad = learner(AlgorithmConfig {
+            theta_init_limit: Some(0.0),
+            ..AlgorithmConfig::default()
+        });
+        assert!(
+            matches!(bad, Err(e) if e.to_string().contains("algorithm.theta_init_limit")),
+            "a zero limit is refused by name"
+        );
     }
 }

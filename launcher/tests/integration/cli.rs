@@ -101,6 +101,15 @@ fn bad_input_is_a_one_line_error_with_exit_code_2() {
         "checkpoint.keep",
     );
     assert_usage_error(
+        &launcher(&[
+            "--env",
+            "pocman",
+            "--set",
+            "algorithm.theta_init_limit=-0.1",
+        ]),
+        "algorithm.theta_init_limit",
+    );
+    assert_usage_error(
         &launcher(&["--env", "pocman", "--set", "actors.max_rejected=0"]),
         "actors.max_rejected",
     );

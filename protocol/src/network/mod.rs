@@ -216,6 +216,13 @@ impl Network {
     /// Initial parameters: every weight matrix Glorot-uniform, every bias 0 (rllab's
     /// defaults), theta included, from the stream of `rng`.
     pub fn init(&self, rng: &mut impl Draw) -> Vec<f64> {
+        self.init_with_theta_limit(rng, None)
+    }
+
+    /// [`Network::init`], but theta uniform in `[-limit, limit]` when `theta_limit` is given
+    /// (the COPOS code's near-uniform start). The body's draws come first, so the body is
+    /// the same as [`Network::init`]'s for the same stream.
+    pub fn init_with_theta_limit(&self, rng: &mut impl Draw, theta_limit: Option<f64>) -> Vec<f64> {
         let mut params = vec![0.0; self.n_params];
         for layer in &self.layers {
             let w = &mut params[layer.weights..layer.weights + layer.fan_in * layer.fan_out];
@@ -223,7 +230,8 @@ impl Network {
                 *v = (2.0 * rng.unit() - 1.0) * layer.glorot_limit;
             }
         }
-        let limit = (6.0 / (self.features + self.n_actions) as f64).sqrt();
+        let limit =
+            theta_limit.unwrap_or_else(|| (6.0 / (self.features + self.n_actions) as f64).sqrt());
         for v in &mut params[self.theta..] {
             *v = (2.0 * rng.unit() - 1.0) * limit;
         }

@@ -95,6 +95,24 @@ fn init_is_glorot_uniform_with_zero_biases() {
 }
 
 #[test]
+fn a_theta_limit_changes_only_theta_and_keeps_it_in_range() {
+    let net = Network::new(&NetworkConfig::default(), 210, 4).unwrap();
+    let glorot = net.init(&mut stream_rng(5, &[]));
+    let small = net.init_with_theta_limit(&mut stream_rng(5, &[]), Some(0.1));
+    let theta = net.theta_range();
+    assert_eq!(
+        glorot[..theta.start],
+        small[..theta.start],
+        "the body is the same"
+    );
+    let values = &small[theta.clone()];
+    assert!(values.iter().all(|v| v.abs() <= 0.1));
+    let max = values.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(max > 0.09, "theta spans its range");
+    assert_ne!(glorot[theta.clone()], small[theta]);
+}
+
+#[test]
 fn jvp_matches_finite_differences_of_the_logits() {
     for net in [tiny_mlp(), tiny_cnn()] {
         let params = random_params(&net, 1);

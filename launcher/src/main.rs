@@ -295,6 +295,32 @@ fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> anyhow
             say!("{what}: {line}");
         }
     }
+    let left = s.estimate(options.iterations);
+    let judged = left.by_cell + left.by_algo + left.by_env;
+    if judged > 0 {
+        let mut basis = vec![format!("{} by their own cell's", left.by_cell)];
+        if left.by_algo > 0 {
+            basis.push(format!("{} by their env and algorithm's", left.by_algo));
+        }
+        if left.by_env > 0 {
+            basis.push(format!("{} by their env's", left.by_env));
+        }
+        say!(
+            "time left: about {} of run time, {} with {} jobs ({judged} runs judged by the wall times of finished runs: {}){}",
+            duration(left.run_seconds),
+            duration(left.run_seconds / options.jobs as f64),
+            options.jobs,
+            basis.join(", "),
+            if left.unknown > 0 {
+                format!(
+                    "; {} runs have no finished run of their env to go by",
+                    left.unknown
+                )
+            } else {
+                String::new()
+            }
+        );
+    }
     Ok(())
 }
 

@@ -370,6 +370,64 @@ pub struct SweepStatus {
     /// Missing, and an identical run of another experiment will be copied for it.
     pub to_copy: Vec<Cell>,
     pub to_run: Vec<Cell>,
+    /// The wall seconds per iteration of each finished run that has metrics to read.
+    pub seconds_per_iteration: Vec<(Cell, f64)>,
+}
+
+/// How long the runs still to make take, judged by the finished ones.
+#[derive(Debug, Default, PartialEq)]
+pub struct Estimate {
+    /// Wall seconds of run time left, summed over the runs (divide by the jobs).
+    pub run_seconds: f64,
+    /// Runs judged by finished runs of their own cell, of their env and algorithm only, or
+    /// of their env only.
+    pub by_cell: usize,
+    pub by_algo: usize,
+    pub by_env: usize,
+    /// Runs with no finished run of their env to go by (left out of `run_seconds`).
+    pub unknown: usize,
+}
+
+impl SweepStatus {
+    /// The time left for the runs under way and to run, each judged by the mean wall time
+    /// per iteration of the finished runs closest to it: of its own cell, else of its env
+    /// and algorithm, else of its env. The finished runs' times were taken with however
+    /// many jobs they shared the machine with, so the estimate holds for that load.
+    pub fn estimate(&self, iterations: u64) -> Estimate {
+        let mean_where = |pick: &dyn Fn(&Cell) -> bool| {
+            let times: Vec<f64> = self
+                .seconds_per_iteration
+                .iter()
+                .filter(|(c, _)| pick(c))
+                .map(|(_, t)| *t)
+                .collect();
+            (!times.is_empty()).then(|| times.iter().sum::<f64>() / times.len() as f64)
+        };
+        let mut estimate = Estimate::default();
+        let left = self
+            .under_way
+            .iter()
+            .map(|(c, done)| (c, iterations.saturating_sub(*done)))
+            .chain(self.to_run.iter().map(|c| (c, iterations)));
+        for (cell, iterations_left) in left {
+            let per_iteration =
+                if let Some(t) = mean_where(&|c| c.env == cell.env && c.row() == cell.row()) {
+                    estimate.by_cell += 1;
+                    t
+                } else if let Some(t) = mean_where(&|c| c.env == cell.env && c.algo == cell.algo) {
+                    estimate.by_algo += 1;
+                    t
+                } else if let Some(t) = mean_where(&|c| c.env == cell.env) {
+                    estimate.by_env += 1;
+                    t
+                } else {
+                    estimate.unknown += 1;
+                    continue;
+                };
+            estimate.run_seconds += per_iteration * iterations_left as f64;
+        }
+        estimate
+    }
 }
 
 /// What is finished, under way and missing, without running or changing anything.
@@ -380,8 +438,19 @@ pub fn status(experiment: &Experiment, options: &SweepOptions) -> anyhow::Result
         if !options.only.matches(&cell) {
             continue;
         }
-        if finished(options, &cell).exists() {
+        let done = finished(options, &cell);
+        if done.exists() {
             status.finished += 1;
+            // A run whose metrics cannot be read still counts as finished; it only gives
+            // no timing.
+            if let Ok(curves) = crate::report::Curves::read(&done)
+                && let Some(wall) = curves.last("wall_s")
+                && wall.is_finite()
+                && !curves.is_empty()
+            {
+                let per_iteration = wall / curves.len() as f64;
+                status.seconds_per_iteration.push((cell, per_iteration));
+            }
             continue;
         }
         let work = options.work.join(cell.dir_name());
@@ -692,6 +761,39 @@ mod tests {
             ]
         );
         assert!(group_cells(&[]).is_empty());
+    }
+
+    #[test]
+    fn the_time_left_goes_by_the_closest_finished_runs() {
+        let cell = |env: &str, algo: &str, variant: &str, seed| Cell {
+            env: env.into(),
+            algo: algo.into(),
+            variant: variant.into(),
+            seed,
+        };
+        let status = SweepStatus {
+            seconds_per_iteration: vec![
+                (cell("pocman", "trpo", "linear", 1), 1.0),
+                (cell("pocman", "trpo", "linear", 2), 3.0),
+                (cell("pocman", "cops-cg", "linear", 1), 10.0),
+            ],
+            // 40 of 100 iterations done: 60 left at the cell's mean of 2 s.
+            under_way: vec![(cell("pocman", "trpo", "linear", 3), 40)],
+            to_run: vec![
+                // Another baseline of trpo: trpo's mean on pocman, 2 s.
+                cell("pocman", "trpo", "none", 1),
+                // No trpo-ent runs: pocman's mean, (1 + 3 + 10) / 3 s.
+                cell("pocman", "trpo-ent", "linear", 1),
+                // Nothing finished on this env.
+                cell("pocman-cnn", "trpo", "linear", 1),
+            ],
+            ..SweepStatus::default()
+        };
+        let e = status.estimate(100);
+        assert_eq!((e.by_cell, e.by_algo, e.by_env, e.unknown), (1, 1, 1, 1));
+        let expected = 60.0 * 2.0 + 100.0 * 2.0 + 100.0 * 14.0 / 3.0;
+        assert!((e.run_seconds - expected).abs() < 1e-9, "{e:?}");
+        assert_eq!(SweepStatus::default().estimate(100), Estimate::default());
     }
 
     #[test]

@@ -1002,6 +1002,9 @@ fn reproduce_only_runs_the_picked_cells_and_names_a_bad_pick() {
         "under way: fvrs-5-5-full__cops-cg__s1 (2 of 4 iterations)",
         "to run: fvrs-5-5-full  cops-cg: seed 2",
         "to run: fvrs-5-5-full  trpo: seed 1",
+        // Judged by the one finished run (trpo, seed 2): its own cell for trpo's seed 1,
+        // its env for cops-cg's two.
+        "3 runs judged by the wall times of finished runs: 1 by their own cell's, 2 by their env's)",
     ] {
         assert!(text.contains(line), "{line:?} in {text}");
     }

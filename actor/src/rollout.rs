@@ -109,15 +109,38 @@ pub fn run_episodes<E: Env + Clone + Sync>(
         .collect()
 }
 
-/// Runs `episodes` episodes of the stochastic policy `network` at `params` (actions sampled
-/// from its softmax), episode `i` seeded by `(seed, i)`, in parallel blocks: what
-/// `launcher eval` reports for a checkpoint.
+/// How an evaluation picks a policy's action.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ActionChoice {
+    /// Sampled from the softmax: the policy that was trained and whose returns the
+    /// training metrics (and the thesis' tables) report.
+    #[default]
+    Sample,
+    /// The most probable action (the first of equals): the policy's mode.
+    Greedy,
+}
+
+/// The index of the largest probability, the first of equals.
+fn most_probable(probs: &[f64]) -> usize {
+    let mut best = 0;
+    for (a, &p) in probs.iter().enumerate() {
+        if p > probs[best] {
+            best = a;
+        }
+    }
+    best
+}
+
+/// Runs `episodes` episodes of the policy `network` at `params` (actions sampled from its
+/// softmax, or its most probable ones), episode `i` seeded by `(seed, i)`, in parallel
+/// blocks: what `launcher eval` reports for a checkpoint.
 pub fn run_network_episodes<E: Env + Clone + Sync>(
     env: &E,
     network: &protocol::Network,
     params: &[f64],
     episodes: usize,
     seed: u64,
+    choice: ActionChoice,
 ) -> Vec<Episode> {
     let spec = env.spec().clone();
     let (d, a) = (network.input_dim(), network.n_actions());
@@ -158,7 +181,12 @@ pub fn run_network_episodes<E: Env + Clone + Sync>(
                         &mut scratch,
                         &mut probs,
                     );
-                    actions[c] = crate::sampler::sample_action(&probs, &mut policy_rngs[c]);
+                    actions[c] = match choice {
+                        ActionChoice::Sample => {
+                            crate::sampler::sample_action(&probs, &mut policy_rngs[c])
+                        }
+                        ActionChoice::Greedy => most_probable(&probs),
+                    };
                 }
                 copies.step(&actions, &mut outcomes);
                 record(&outcomes, spec.discount, &mut weights, &mut results);
@@ -302,6 +330,56 @@ mod tests {
             let discounted = reward * 0.95f64.powi(n - 1);
             assert!((report.disc_return_mean - discounted).abs() < 1e-5, "{id}");
         }
+    }
+
+    #[test]
+    fn greedy_takes_the_most_probable_action_and_sampling_does_not() {
+        assert_eq!(
+            most_probable(&[0.2, 0.4, 0.4, 0.0]),
+            1,
+            "the first of equals"
+        );
+        let env = make_env(&EnvConfig::new("fvrs-7-8-full")).unwrap();
+        let spec = env.spec().clone();
+        let net = protocol::Network::new(
+            &protocol::NetworkConfig::default(),
+            spec.input_dim,
+            spec.n_actions,
+        )
+        .unwrap();
+        // A zero body gives features tanh(bias); with a large last bias and theta's EAST
+        // column at 1 the policy is east with probability 1 - 4e-26.
+        let mut east = vec![0.0; net.n_params()];
+        let blocks = net.blocks();
+        let (bias, theta) = (&blocks[blocks.len() - 2], &blocks[blocks.len() - 1]);
+        east[bias.offset..bias.offset + bias.len()].fill(5.0);
+        for f in 0..net.n_features() {
+            east[theta.offset + f * spec.n_actions + EAST] = 2.0;
+        }
+        let walk = RolloutReport::new(&env, BaselinePolicy::East, 50, 3);
+        for choice in [ActionChoice::Greedy, ActionChoice::Sample] {
+            let episodes = run_network_episodes(&env, &net, &east, 50, 3, choice);
+            assert!(
+                episodes
+                    .iter()
+                    .all(|e| e.length == 7
+                        && (e.undiscounted_return - walk.return_mean).abs() < 1e-6),
+                "{choice:?}"
+            );
+        }
+        // The uniform policy: greedy always takes action 0, so every episode is the same
+        // walk; sampled episodes differ.
+        let uniform = vec![0.0; net.n_params()];
+        let lengths = |choice| -> Vec<u32> {
+            run_network_episodes(&env, &net, &uniform, 50, 3, choice)
+                .iter()
+                .map(|e| e.length)
+                .collect()
+        };
+        let greedy = lengths(ActionChoice::Greedy);
+        assert!(greedy.iter().all(|&l| l == greedy[0]), "{greedy:?}");
+        let sampled = lengths(ActionChoice::Sample);
+        assert!(sampled.iter().any(|&l| l != sampled[0]), "{sampled:?}");
     }
 
     #[test]

@@ -1,10 +1,12 @@
-//! `launcher eval RUN_DIR`: the newest checkpoint's stochastic policy (or, in a sweep's
-//! finished run, its kept `policy.safetensors`), evaluated on fresh episodes (seeds the training never used): mean +- standard error of the returns. For the
-//! evolution strategies the policy is the distribution's mean.
+//! `launcher eval RUN_DIR`: the newest checkpoint's policy (or, in a sweep's finished run,
+//! its kept `policy.safetensors`), evaluated on fresh episodes (seeds the training never
+//! used): mean +- standard error of the returns. The policy is the stochastic one that was
+//! trained, or with `--greedy` its most probable action. For the evolution strategies the
+//! policy is the distribution's mean.
 
 use std::path::{Path, PathBuf};
 
-use actor::rollout::{MeanStderr, run_network_episodes};
+use actor::rollout::{ActionChoice, MeanStderr, run_network_episodes};
 use learner::checkpoint::{CheckpointDir, read_policy, write_policy};
 use protocol::Network;
 use serde::Serialize;
@@ -23,6 +25,7 @@ pub struct EvalReport {
     pub iteration: u64,
     pub env: String,
     pub episodes: usize,
+    pub greedy: bool,
     pub return_mean: f64,
     pub return_stderr: f64,
     pub disc_return_mean: f64,
@@ -39,13 +42,19 @@ pub fn run_config(run_dir: &Path) -> Result<RunConfig, ConfigError> {
         .map_err(|e| ConfigError(format!("{}: {}", path.display(), e.message().trim())))
 }
 
-/// Evaluates the newest checkpoint of `run_dir` on `episodes` episodes seeded by `seed`.
-pub fn evaluate(run_dir: &Path, episodes: usize, seed: u64) -> anyhow::Result<EvalReport> {
+/// Evaluates the newest checkpoint of `run_dir` on `episodes` episodes seeded by `seed`,
+/// its actions chosen by `choice`.
+pub fn evaluate(
+    run_dir: &Path,
+    episodes: usize,
+    seed: u64,
+    choice: ActionChoice,
+) -> anyhow::Result<EvalReport> {
     let config = run_config(run_dir)?;
     let (env, network, params, checkpoint, iteration) = policy_of(run_dir, &config)?;
     // Episode i draws from streams below this derived seed, never a training stream.
     let seed = protocol::Draw::coins(&mut protocol::stream_rng(seed, &[EVAL_STREAM]));
-    let results = run_network_episodes(&env, &network, &params, episodes, seed);
+    let results = run_network_episodes(&env, &network, &params, episodes, seed, choice);
     let returns = MeanStderr::of(results.iter().map(|e| e.undiscounted_return));
     let disc = MeanStderr::of(results.iter().map(|e| e.discounted_return));
     Ok(EvalReport {
@@ -53,6 +62,7 @@ pub fn evaluate(run_dir: &Path, episodes: usize, seed: u64) -> anyhow::Result<Ev
         iteration,
         env: config.env.id.clone(),
         episodes,
+        greedy: choice == ActionChoice::Greedy,
         return_mean: returns.mean,
         return_stderr: returns.stderr,
         disc_return_mean: disc.mean,

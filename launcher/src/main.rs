@@ -141,7 +141,8 @@ enum Tool {
         out: Option<PathBuf>,
     },
     /// The newest checkpoint's stochastic policy on fresh episodes: mean +- stderr (a
-    /// sweep's finished run: its kept policy.safetensors).
+    /// sweep's finished run: its kept policy.safetensors); `--greedy`: its most probable
+    /// actions.
     Eval {
         #[arg(value_name = "RUN_DIR")]
         run: PathBuf,
@@ -150,6 +151,9 @@ enum Tool {
         /// Seeds the evaluation episodes (streams no training run uses).
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Take the most probable action instead of sampling one (the first of equals).
+        #[arg(long)]
+        greedy: bool,
     },
 }
 
@@ -557,14 +561,21 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             run,
             episodes,
             seed,
+            greedy,
         } => {
-            let r = launcher::eval::evaluate(&run, episodes.max(1), seed)?;
+            let choice = if greedy {
+                actor::rollout::ActionChoice::Greedy
+            } else {
+                actor::rollout::ActionChoice::Sample
+            };
+            let r = launcher::eval::evaluate(&run, episodes.max(1), seed, choice)?;
             say!(
-                "{} after {} iterations ({}), {} episodes: return {:.4} +- {:.4}, discounted {:.4} +- {:.4}, length {:.1}",
+                "{} after {} iterations ({}), {} episodes{}: return {:.4} +- {:.4}, discounted {:.4} +- {:.4}, length {:.1}",
                 r.env,
                 r.iteration,
                 r.checkpoint.display(),
                 r.episodes,
+                if r.greedy { ", greedy" } else { "" },
                 r.return_mean,
                 r.return_stderr,
                 r.disc_return_mean,

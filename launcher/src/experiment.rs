@@ -23,6 +23,7 @@
 //! metrics = ["rollout/disc_return_mean", "policy/entropy"]
 //! symlog = false                                  # returns: log below 0, linear above
 //! return_floor = -12.0                            # returns' axis starts there (optional)
+//! panels = "env"                                  # or "env-variant": a panel per variant
 //! [thesis."cops-cg"."fvrs-5-5-full"]               # row, env
 //! "rollout/disc_return_mean" = [2.14, 0.08]       # mean, std
 //! ```
@@ -152,11 +153,25 @@ pub struct Variant {
     pub sets: Vec<String>,
 }
 
+/// How a figure splits the runs into panels.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Panels {
+    /// One panel per env, a curve per row (algorithm and variant).
+    #[default]
+    Env,
+    /// A grid: one line of panels per env, one panel per variant in it, a curve per
+    /// algorithm (the thesis' Figure 3.7 splits its baselines so).
+    EnvVariant,
+}
+
 #[derive(Clone, Debug, Default, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FigureSpec {
     #[serde(default)]
     pub metrics: Vec<String>,
+    #[serde(default)]
+    pub panels: Panels,
     /// Returns on the thesis' Figure 3.7 axis: a log scale below 0, a linear one above.
     #[serde(default)]
     pub symlog: bool,

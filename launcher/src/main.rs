@@ -514,7 +514,10 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             for metric in &metrics {
                 let bands: Vec<report::Band> = curves
                     .iter()
-                    .filter_map(|(label, c)| report::band(label, &[c], metric))
+                    .enumerate()
+                    .filter_map(|(i, (label, c))| {
+                        report::band(label, &[c], metric).map(|b| report::Band { color: i, ..b })
+                    })
                     .collect();
                 if bands.is_empty() {
                     return Err(ConfigError(format!(
@@ -527,6 +530,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                     &path,
                     metric,
                     &[(metric.clone(), bands)],
+                    0,
                     Default::default(),
                 )
                 .map_err(anyhow::Error::msg)?;

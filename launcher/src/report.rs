@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use crate::experiment::{Best, Cell, Experiment, MetricSpec};
+use crate::experiment::{Best, Cell, Experiment, MetricSpec, Panels};
 use crate::stats::{Summary, bold_marks, summarize, welch};
 
 /// One run's metrics.csv, column by column.
@@ -415,6 +415,9 @@ pub struct Band {
     pub label: String,
     pub mean: Vec<f64>,
     pub std: Vec<f64>,
+    /// The palette index: a row keeps its colour in every panel and figure, whichever rows
+    /// have runs yet.
+    pub color: usize,
 }
 
 /// Mean and std over runs at every iteration all of them reached.
@@ -441,6 +444,7 @@ pub fn band(label: &str, runs: &[&Curves], metric: &str) -> Option<Band> {
         label: label.to_string(),
         mean,
         std,
+        color: 0,
     })
 }
 
@@ -567,18 +571,46 @@ fn legend_corner(curves: &[Vec<(f64, f64)>], box_w: f64, box_h: f64) -> SeriesLa
         .unwrap_or(SeriesLabelPosition::LowerRight)
 }
 
-/// Draws one SVG: a panel per `(title, bands)`, each band a line with a shaded +- std area.
+/// Draws one SVG: a panel per `(title, bands)`, `columns` panels a line (all on one line
+/// when 0), each band a line with a shaded +- std area.
 pub fn figure(
     path: &Path,
     y_label: &str,
     panels: &[(String, Vec<Band>)],
+    columns: usize,
     scale: YScale,
 ) -> Result<(), String> {
-    let width = 480 * panels.len().max(1) as u32;
-    let root = SVGBackend::new(path, (width, 380)).into_drawing_area();
+    let n_panels = panels.len().max(1);
+    let columns = if columns == 0 {
+        n_panels
+    } else {
+        columns.min(n_panels)
+    };
+    let lines = n_panels.div_ceil(columns);
+    let (width, height) = (480 * columns as u32, 380 * lines as u32);
+    let root = SVGBackend::new(path, (width, height)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let areas = root.split_evenly((1, panels.len().max(1)));
+    let areas = root.split_evenly((lines, columns));
     for (area, (title, bands)) in areas.iter().zip(panels) {
+        if bands.is_empty() {
+            // A cell without runs yet (a sweep under way): its title and a note, no axes.
+            let (w, h) = area.dim_in_pixel();
+            let caption = TextStyle::from(("sans-serif", 18).into_font())
+                .pos(Pos::new(HPos::Center, VPos::Top));
+            area.draw(&Text::new(title.clone(), (w as i32 / 2, 10), caption))
+                .map_err(|e| e.to_string())?;
+            let grey = BLACK.mix(0.5);
+            let note = TextStyle::from(("sans-serif", 14).into_font())
+                .color(&grey)
+                .pos(Pos::new(HPos::Center, VPos::Center));
+            area.draw(&Text::new(
+                "no runs yet",
+                (w as i32 / 2, h as i32 / 2),
+                note,
+            ))
+            .map_err(|e| e.to_string())?;
+            continue;
+        }
         let n = bands.iter().map(|b| b.mean.len()).max().unwrap_or(1).max(2);
         let (mut lo_raw, mut hi_raw) = (f64::INFINITY, f64::NEG_INFINITY);
         for b in bands {
@@ -657,8 +689,8 @@ pub fn figure(
                     .map_err(|e| e.to_string())?;
             }
         }
-        for (i, b) in bands.iter().enumerate() {
-            let color = Palette99::pick(i).to_rgba();
+        for b in bands {
+            let color = Palette99::pick(b.color).to_rgba();
             let points: Vec<(f64, f64, f64)> = b
                 .mean
                 .iter()
@@ -739,35 +771,80 @@ pub fn experiment_figures(
 ) -> Result<Vec<PathBuf>, String> {
     let mut written = Vec::new();
     for metric in &experiment.figure.metrics {
-        let panels: Vec<(String, Vec<Band>)> = experiment
-            .envs
-            .iter()
-            .map(|env| {
-                let bands = experiment
-                    .rows()
-                    .iter()
-                    .filter_map(|row| {
-                        let curves: Vec<&Curves> = runs
-                            .iter()
-                            .filter(|(c, _)| c.env == *env && c.row() == *row)
-                            .map(|(_, curves)| curves)
-                            .collect();
-                        band(row, &curves, metric)
-                    })
-                    .collect();
-                (env.clone(), bands)
-            })
-            .collect();
+        let (panels, columns) = figure_panels(experiment, runs, metric);
         let path = dir.join(format!("{}.svg", metric_file(metric)));
         let returns = metric.contains("return");
         let scale = YScale {
             log: experiment.figure.symlog && returns,
             floor: experiment.figure.return_floor.filter(|_| returns),
         };
-        figure(&path, metric, &panels, scale)?;
+        figure(&path, metric, &panels, columns, scale)?;
         written.push(path);
     }
     Ok(written)
+}
+
+/// The panels of `metric`'s figure as the experiment lays them out, and the panels per line.
+/// A curve's colour is its row's (or, in per-variant panels, its algorithm's) place in the
+/// experiment, so it is the same in every panel.
+pub fn figure_panels(
+    experiment: &Experiment,
+    runs: &[(Cell, Curves)],
+    metric: &str,
+) -> (Vec<(String, Vec<Band>)>, usize) {
+    let band_of = |label: &str, color: usize, pick: &dyn Fn(&Cell) -> bool| {
+        let curves: Vec<&Curves> = runs
+            .iter()
+            .filter(|(c, _)| pick(c))
+            .map(|(_, curves)| curves)
+            .collect();
+        band(label, &curves, metric).map(|b| Band { color, ..b })
+    };
+    match experiment.figure.panels {
+        Panels::Env => {
+            let rows = experiment.rows();
+            let panels = experiment
+                .envs
+                .iter()
+                .map(|env| {
+                    let bands = rows
+                        .iter()
+                        .enumerate()
+                        .filter_map(|(i, row)| {
+                            band_of(row, i, &|c| c.env == *env && c.row() == *row)
+                        })
+                        .collect();
+                    (env.clone(), bands)
+                })
+                .collect();
+            (panels, 0)
+        }
+        Panels::EnvVariant => {
+            let variants: Vec<String> = experiment.variants().into_iter().map(|v| v.name).collect();
+            let mut panels = Vec::new();
+            for env in &experiment.envs {
+                for variant in &variants {
+                    let bands = experiment
+                        .algos
+                        .iter()
+                        .enumerate()
+                        .filter_map(|(i, algo)| {
+                            band_of(algo, i, &|c| {
+                                c.env == *env && c.algo == *algo && c.variant == *variant
+                            })
+                        })
+                        .collect();
+                    let title = if variant.is_empty() {
+                        env.clone()
+                    } else {
+                        format!("{env}: {variant}")
+                    };
+                    panels.push((title, bands));
+                }
+            }
+            (panels, variants.len())
+        }
+    }
 }
 
 #[cfg(test)]
@@ -790,7 +867,7 @@ mod tests {
             log: true,
             floor: None,
         };
-        figure(&path, "return", &[("pocman".into(), bands)], scale).unwrap();
+        figure(&path, "return", &[("pocman".into(), bands)], 0, scale).unwrap();
         std::fs::read_to_string(&path).unwrap()
     }
 
@@ -956,6 +1033,79 @@ mod tests {
     }
 
     #[test]
+    fn figure_panels_keep_each_curve_s_colour_whichever_rows_have_runs() {
+        let mut e = Experiment::load("figure-3.7").unwrap();
+        let cell = |env: &str, algo: &str, variant: &str| Cell {
+            env: env.into(),
+            algo: algo.into(),
+            variant: variant.into(),
+            seed: 1,
+        };
+        let r = curves(&[("r", &[1.0, 2.0])]);
+        // Only TRPO with the linear baseline on the MLP, and COPS-CG with none on the CNN.
+        let runs = vec![
+            (cell("pocman", "trpo", "linear"), r.clone()),
+            (cell("pocman-cnn", "cops-cg", "none"), r.clone()),
+        ];
+        let summary = |panels: &[(String, Vec<Band>)]| -> Vec<(String, Vec<(String, usize)>)> {
+            panels
+                .iter()
+                .map(|(title, bands)| {
+                    let bands = bands.iter().map(|b| (b.label.clone(), b.color)).collect();
+                    (title.clone(), bands)
+                })
+                .collect()
+        };
+        // By env: a curve per row, coloured by the row's place (algos x variants).
+        e.figure.panels = Panels::Env;
+        let (panels, columns) = figure_panels(&e, &runs, "r");
+        assert_eq!(columns, 0);
+        assert_eq!(
+            summary(&panels),
+            [
+                ("pocman".to_string(), vec![("trpo/linear".to_string(), 4)]),
+                (
+                    "pocman-cnn".to_string(),
+                    vec![("cops-cg/none".to_string(), 0)]
+                ),
+            ]
+        );
+        // By env and variant: a line of three panels per env, a curve per algorithm.
+        e.figure.panels = Panels::EnvVariant;
+        let (panels, columns) = figure_panels(&e, &runs, "r");
+        assert_eq!(columns, 3);
+        let titles: Vec<&str> = panels.iter().map(|(t, _)| t.as_str()).collect();
+        assert_eq!(
+            titles,
+            [
+                "pocman: none",
+                "pocman: linear",
+                "pocman: compatible",
+                "pocman-cnn: none",
+                "pocman-cnn: linear",
+                "pocman-cnn: compatible"
+            ]
+        );
+        assert_eq!(summary(&panels)[1].1, [("trpo".to_string(), 1)]);
+        assert_eq!(summary(&panels)[3].1, [("cops-cg".to_string(), 0)]);
+        assert!(panels[0].1.is_empty() && panels[5].1.is_empty());
+        // The grid is drawn: two lines of three panels.
+        let dir = std::env::temp_dir().join(format!("cops-grid-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("g.svg");
+        figure(&path, "r", &panels, columns, YScale::default()).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        assert!(svg.contains("width=\"1440\"") && svg.contains("height=\"760\""));
+        assert!(titles.iter().all(|t| svg.contains(t)));
+        assert_eq!(
+            svg.matches("no runs yet").count(),
+            4,
+            "the four empty panels"
+        );
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
     fn a_cell_of_one_seed_says_so_and_is_not_bold() {
         let e = Experiment::load("table-3.1").unwrap();
         let metric = "rollout/disc_return_mean";
@@ -1046,7 +1196,7 @@ mod tests {
         let draw = |floor| {
             let path = dir.join("f.svg");
             let scale = YScale { log: false, floor };
-            figure(&path, "return", &[("fvrs".into(), bands.clone())], scale).unwrap();
+            figure(&path, "return", &[("fvrs".into(), bands.clone())], 0, scale).unwrap();
             std::fs::read_to_string(&path).unwrap()
         };
         // The lowest tick label (plotters writes each label's text on a line of its own).

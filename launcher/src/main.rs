@@ -302,13 +302,15 @@ fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> anyhow
     let left = s.estimate(options.iterations);
     let judged = left.by_cell + left.by_algo + left.by_env;
     if judged > 0 {
-        let mut basis = vec![format!("{} by their own cell's", left.by_cell)];
-        if left.by_algo > 0 {
-            basis.push(format!("{} by their env and algorithm's", left.by_algo));
-        }
-        if left.by_env > 0 {
-            basis.push(format!("{} by their env's", left.by_env));
-        }
+        let basis: Vec<String> = [
+            (left.by_cell, "by their own cell's"),
+            (left.by_algo, "by their env and algorithm's"),
+            (left.by_env, "by their env's"),
+        ]
+        .iter()
+        .filter(|(n, _)| *n > 0)
+        .map(|(n, what)| format!("{n} {what}"))
+        .collect();
         say!(
             "time left: about {} of run time, {} with {} jobs ({judged} runs judged by the wall times of finished runs: {}){}",
             duration(left.run_seconds),

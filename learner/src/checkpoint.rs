@@ -599,28 +599,13 @@ pub fn read_policy(path: &Path) -> Result<(Vec<f64>, u64), CheckpointError> {
 mod tests {
     use super::*;
     use crate::config::{AlgorithmConfig, BaselineKind, SamplingConfig};
-    use protocol::{EnvSpec, NetworkConfig};
+    use protocol::NetworkConfig;
 
     fn learner(baseline: BaselineKind) -> Learner {
-        let spec = EnvSpec {
-            id: "test".into(),
-            input_dim: 5,
-            n_actions: 3,
-            discount: 0.9,
-            horizon: Some(10),
-            reward_scale: 1.0,
-        };
-        let config = AlgorithmConfig {
+        crate::driver::tests::learner(AlgorithmConfig {
             baseline,
             ..AlgorithmConfig::default()
-        };
-        Learner::new(
-            spec,
-            &NetworkConfig::default(),
-            config,
-            SamplingConfig::default(),
-            7,
-        )
+        })
         .unwrap()
     }
 

@@ -550,11 +550,11 @@ impl Learner {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
-    use protocol::EnvSpec;
 
-    fn learner(config: AlgorithmConfig) -> Result<Learner, LearnerError> {
+    /// A learner for a small made-up env (5 inputs, 3 actions), seed 7.
+    pub(crate) fn learner(config: AlgorithmConfig) -> Result<Learner, LearnerError> {
         let spec = EnvSpec {
             id: "test".into(),
             input_dim: 5,

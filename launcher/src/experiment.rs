@@ -37,7 +37,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 15] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 16] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -97,6 +97,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 15] = [
     (
         "cops-probes",
         include_str!("../../configs/experiments/cops-probes.toml"),
+    ),
+    (
+        "edge-rule",
+        include_str!("../../configs/experiments/edge-rule.toml"),
     ),
 ];
 

@@ -6,7 +6,7 @@
 //! from the streams at `(seed, i)` only and the statistics are summed in episode order, so
 //! the numbers are the same whatever the thread count.
 
-use protocol::{Draw, stream_rng};
+use protocol::{Draw, StreamRng, stream_rng};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -61,8 +61,47 @@ pub fn run_episodes<E: Env + Clone + Sync>(
     episodes: usize,
     seed: u64,
 ) -> Vec<Episode> {
-    let spec = env.spec().clone();
-    let n_actions = spec.n_actions;
+    let n_actions = env.spec().n_actions;
+    run_in_blocks(
+        env,
+        episodes,
+        seed,
+        |_| vec![true; n_actions],
+        |legal, copies, rngs, actions| {
+            for c in 0..actions.len() {
+                if !copies.is_active(c) {
+                    continue;
+                }
+                actions[c] = match policy {
+                    BaselinePolicy::Random => rngs[c].below(n_actions as u32) as usize,
+                    BaselinePolicy::East => EAST,
+                    BaselinePolicy::Legal => {
+                        copies.legal_actions(c, legal);
+                        uniform_legal(legal, &mut rngs[c])
+                    }
+                };
+            }
+        },
+    )
+}
+
+/// Runs `episodes` episodes on copies of `env` in parallel blocks of [`BLOCK`], episode `i`
+/// drawing from the streams at `(seed, i)` only, and returns them in episode order.
+/// `scratch(count)` makes a block's working memory; `choose` sets the action of every active
+/// copy of the block, given the copies' policy streams.
+fn run_in_blocks<E, S, M, C>(
+    env: &E,
+    episodes: usize,
+    seed: u64,
+    scratch: M,
+    choose: C,
+) -> Vec<Episode>
+where
+    E: Env + Clone + Sync,
+    M: Fn(usize) -> S + Sync,
+    C: Fn(&mut S, &mut VecEnv<E>, &mut [StreamRng], &mut [usize]) + Sync,
+{
+    let discount = env.spec().discount;
     let blocks: Vec<(usize, usize)> = (0..episodes)
         .step_by(BLOCK)
         .map(|first| (first, BLOCK.min(episodes - first)))
@@ -75,34 +114,21 @@ pub fn run_episodes<E: Env + Clone + Sync>(
                 .clone()
                 .map(|i| stream_rng(seed, &[i, ENV_STREAM]))
                 .collect();
-            let mut policy_rngs: Vec<_> =
+            let mut policy_rngs: Vec<StreamRng> =
                 ids.map(|i| stream_rng(seed, &[i, POLICY_STREAM])).collect();
             let mut copies = VecEnv::new(vec![env.clone(); count], env_rngs);
             for c in 0..count {
                 copies.finish_after_episode(c);
             }
+            let mut state = scratch(count);
             let mut results = vec![Episode::default(); count];
             let mut weights = vec![1.0f64; count];
             let mut actions = vec![0usize; count];
             let mut outcomes = vec![CopyStep::default(); count];
-            let mut legal = vec![true; n_actions];
             while copies.active() > 0 {
-                for c in 0..count {
-                    if !copies.is_active(c) {
-                        continue;
-                    }
-                    let rng = &mut policy_rngs[c];
-                    actions[c] = match policy {
-                        BaselinePolicy::Random => rng.below(n_actions as u32) as usize,
-                        BaselinePolicy::East => EAST,
-                        BaselinePolicy::Legal => {
-                            copies.legal_actions(c, &mut legal);
-                            uniform_legal(&legal, rng)
-                        }
-                    };
-                }
+                choose(&mut state, &mut copies, &mut policy_rngs, &mut actions);
                 copies.step(&actions, &mut outcomes);
-                record(&outcomes, spec.discount, &mut weights, &mut results);
+                record(&outcomes, discount, &mut weights, &mut results);
             }
             results
         })
@@ -142,58 +168,32 @@ pub fn run_network_episodes<E: Env + Clone + Sync>(
     seed: u64,
     choice: ActionChoice,
 ) -> Vec<Episode> {
-    let spec = env.spec().clone();
     let (d, a) = (network.input_dim(), network.n_actions());
-    let blocks: Vec<(usize, usize)> = (0..episodes)
-        .step_by(BLOCK)
-        .map(|first| (first, BLOCK.min(episodes - first)))
-        .collect();
-    blocks
-        .into_par_iter()
-        .flat_map_iter(|(first, count)| {
-            let ids = first as u64..(first + count) as u64;
-            let env_rngs = ids
-                .clone()
-                .map(|i| stream_rng(seed, &[i, ENV_STREAM]))
-                .collect();
-            let mut policy_rngs: Vec<_> =
-                ids.map(|i| stream_rng(seed, &[i, POLICY_STREAM])).collect();
-            let mut copies = VecEnv::new(vec![env.clone(); count], env_rngs);
-            for c in 0..count {
-                copies.finish_after_episode(c);
-            }
-            let mut scratch = network.row_scratch();
-            let mut inputs = vec![0.0f32; count * d];
-            let mut probs = vec![0.0f64; a];
-            let mut results = vec![Episode::default(); count];
-            let mut weights = vec![1.0f64; count];
-            let mut actions = vec![0usize; count];
-            let mut outcomes = vec![CopyStep::default(); count];
-            while copies.active() > 0 {
-                copies.write_inputs(&mut inputs);
-                for c in 0..count {
-                    if !copies.is_active(c) {
-                        continue;
-                    }
-                    network.probabilities(
-                        params,
-                        &inputs[c * d..(c + 1) * d],
-                        &mut scratch,
-                        &mut probs,
-                    );
-                    actions[c] = match choice {
-                        ActionChoice::Sample => {
-                            crate::sampler::sample_action(&probs, &mut policy_rngs[c])
-                        }
-                        ActionChoice::Greedy => most_probable(&probs),
-                    };
+    run_in_blocks(
+        env,
+        episodes,
+        seed,
+        |count| {
+            (
+                network.row_scratch(),
+                vec![0.0f32; count * d],
+                vec![0.0f64; a],
+            )
+        },
+        |(scratch, inputs, probs), copies, rngs, actions| {
+            copies.write_inputs(inputs);
+            for c in 0..actions.len() {
+                if !copies.is_active(c) {
+                    continue;
                 }
-                copies.step(&actions, &mut outcomes);
-                record(&outcomes, spec.discount, &mut weights, &mut results);
+                network.probabilities(params, &inputs[c * d..(c + 1) * d], scratch, probs);
+                actions[c] = match choice {
+                    ActionChoice::Sample => crate::sampler::sample_action(probs, &mut rngs[c]),
+                    ActionChoice::Greedy => most_probable(probs),
+                };
             }
-            results
-        })
-        .collect()
+        },
+    )
 }
 
 /// Adds one lockstep step's outcomes to the copies' episodes; `weights` hold each copy's

@@ -37,7 +37,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 16] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 17] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -101,6 +101,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 16] = [
     (
         "edge-rule",
         include_str!("../../configs/experiments/edge-rule.toml"),
+    ),
+    (
+        "trpo-step",
+        include_str!("../../configs/experiments/trpo-step.toml"),
     ),
 ];
 

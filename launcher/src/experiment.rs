@@ -37,7 +37,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 17] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 18] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -105,6 +105,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 17] = [
     (
         "trpo-step",
         include_str!("../../configs/experiments/trpo-step.toml"),
+    ),
+    (
+        "trpo-baseline",
+        include_str!("../../configs/experiments/trpo-baseline.toml"),
     ),
 ];
 

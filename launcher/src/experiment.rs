@@ -24,6 +24,8 @@
 //! symlog = false                                  # returns: log below 0, linear above
 //! return_floor = -12.0                            # returns' axis starts there (optional)
 //! panels = "env"                                  # or "env-variant": a panel per variant
+//! thesis_runs = 10                                # runs behind the thesis' values
+//!                                                 # (optional; default `seeds`)
 //! [thesis."cops-cg"."fvrs-5-5-full"]               # row, env
 //! "rollout/disc_return_mean" = [2.14, 0.08]       # mean, std
 //! ```
@@ -211,6 +213,11 @@ pub struct Experiment {
     pub metrics: Vec<MetricSpec>,
     #[serde(default)]
     pub figure: FigureSpec,
+    /// How many runs the thesis averaged its values over (its Tables 3.1-3.3: 10), for
+    /// Welch's p against them; without it, the experiment's own `seeds`. A probe of 5 seeds
+    /// against a 10-run table needs it, or its p comes out too large.
+    #[serde(default)]
+    pub thesis_runs: Option<u64>,
     /// row -> env -> metric -> [mean, std]
     #[serde(default)]
     pub thesis: BTreeMap<String, BTreeMap<String, BTreeMap<String, [f64; 2]>>>,
@@ -309,6 +316,16 @@ impl Experiment {
                     "metrics `{}`: window must be 1 to {} iterations",
                     metric.name, self.iterations
                 ));
+            }
+        }
+        if let Some(runs) = self.thesis_runs {
+            if runs < 2 {
+                return fail(format!(
+                    "thesis_runs = {runs}: Welch's test needs at least 2 runs"
+                ));
+            }
+            if self.thesis.is_empty() {
+                return fail("thesis_runs is given but there are no thesis values".into());
             }
         }
         // A thesis value under a name no table row has would be silently left out.
@@ -424,6 +441,11 @@ impl Experiment {
     pub fn thesis_value(&self, row: &str, env: &str, metric: &str) -> Option<[f64; 2]> {
         self.thesis.get(row)?.get(env)?.get(metric).copied()
     }
+
+    /// The runs behind each thesis value.
+    pub fn thesis_runs(&self) -> u64 {
+        self.thesis_runs.unwrap_or(self.seeds)
+    }
 }
 
 #[cfg(test)]
@@ -506,6 +528,18 @@ mod tests {
             loads("[thesis.\"trpo/v\".fvrs-5-5-full]\n\"policy/entropy\" = [1.0, 0.1]").is_ok()
         );
         assert!(loads("at = [0, 2]\nwindow = 3\nfirst_above = 0.5").is_ok());
+        // The thesis' run count: at least 2, and only beside thesis values.
+        let thesis = "[thesis.\"trpo/v\".fvrs-5-5-full]\n\"policy/entropy\" = [1.0, 0.1]";
+        let with_runs = |runs: &str, snippet: &str| {
+            std::fs::write(&path, format!("thesis_runs = {runs}\n{base}{snippet}\n")).unwrap();
+            Experiment::load(path.to_str().unwrap())
+        };
+        for (runs, snippet) in [("1", thesis), ("10", "")] {
+            let e = with_runs(runs, snippet).unwrap_err().to_string();
+            assert!(e.contains("thesis_runs") && !e.contains('\n'), "{e}");
+        }
+        assert_eq!(with_runs("10", thesis).unwrap().thesis_runs(), 10);
+        assert_eq!(loads(thesis).unwrap().thesis_runs(), 2);
         assert!(
             Experiment::load("table-9.9")
                 .unwrap_err()

@@ -88,8 +88,8 @@ pub struct TableCell {
     pub summary: Option<Summary>,
     pub bold: bool,
     pub thesis: Option<[f64; 2]>,
-    /// Welch's two-sided p of ours against the thesis' mean +- std over as many runs as the
-    /// experiment's `seeds` (the thesis ran its tables with the seed count the files give).
+    /// Welch's two-sided p of ours against the thesis' mean +- std over the experiment's
+    /// `thesis_runs` (default: its `seeds`).
     pub thesis_p: Option<f64>,
     /// Seeds above the metric's `above` threshold.
     pub above: Option<usize>,
@@ -176,7 +176,7 @@ pub fn table(experiment: &Experiment, runs: &[(Cell, Curves)]) -> Table {
                             let summary = (!finals.is_empty()).then(|| summarize(&finals));
                             let thesis = experiment.thesis_value(row, env, &metric.name);
                             let thesis_p = summary.zip(thesis).and_then(|(ours, [mean, std])| {
-                                let runs = experiment.seeds as usize;
+                                let runs = experiment.thesis_runs() as usize;
                                 welch(&ours, &Summary { n: runs, mean, std }).map(|w| w.p)
                             });
                             TableCell {
@@ -345,9 +345,7 @@ pub fn markdown(experiment: &Experiment, table: &Table, iterations: u64) -> Stri
         "{} iterations, {} per cell; each cell: mean ± std (n - 1) over seeds of the last \
          iteration's value. Bold: the best mean and every result not significantly different \
          from it (Welch's t-test, p < 0.05; cells of one seed take no part), as the thesis \
-         marks its tables. [thesis m ± s, p]: \
-         the thesis' value and Welch's p of ours against it (the thesis' runs counted as this \
-         experiment's seeds; p < 0.05: we differ beyond the error bars).\n",
+         marks its tables.",
         iterations,
         match (lo, hi) {
             (1, 1) => "1 seed".to_string(),
@@ -355,6 +353,14 @@ pub fn markdown(experiment: &Experiment, table: &Table, iterations: u64) -> Stri
             (lo, hi) => format!("{lo}-{hi} seeds"),
         }
     ));
+    if !experiment.thesis.is_empty() {
+        out.push_str(&format!(
+            " [thesis m ± s, p]: the thesis' value (its mean over {} runs) and Welch's p of \
+             ours against it (p < 0.05: we differ beyond the error bars).",
+            experiment.thesis_runs()
+        ));
+    }
+    out.push('\n');
     for (metric, grid) in experiment.metrics.iter().zip(&table.cells) {
         out.push_str(&format!("\n## {} (`{}`)\n\n", metric.label(), metric.name));
         out.push_str(&format!("| | {} |\n", table.envs.join(" | ")));
@@ -869,6 +875,47 @@ mod tests {
         };
         figure(&path, "return", &[("pocman".into(), bands)], 0, scale).unwrap();
         std::fs::read_to_string(&path).unwrap()
+    }
+
+    #[test]
+    fn the_p_against_the_thesis_counts_the_thesis_runs_not_ours() {
+        // Five seeds of cops-cg on fvrs-5-5-full (mean 2.0) against Table 3.1's 2.14 +- 0.08,
+        // which is a mean over 10 runs.
+        let metric = "rollout/disc_return_mean";
+        let runs: Vec<_> = [1.9, 2.0, 2.1, 1.95, 2.05]
+            .iter()
+            .enumerate()
+            .map(|(seed, v)| {
+                let cell = Cell {
+                    env: "fvrs-5-5-full".into(),
+                    algo: "cops-cg".into(),
+                    variant: String::new(),
+                    seed: seed as u64 + 1,
+                };
+                (cell, curves(&[(metric, &[0.0, *v])]))
+            })
+            .collect();
+        let p_of = |e: &Experiment| {
+            let t = table(e, &runs);
+            let r = t.rows.iter().position(|x| x == "cops-cg").unwrap();
+            t.cells[0][r][0].thesis_p.unwrap()
+        };
+        let mut e = Experiment::load("table-3.1").unwrap();
+        e.seeds = 5;
+        let as_ours = p_of(&e);
+        e.thesis_runs = Some(10);
+        let as_thesis = p_of(&e);
+        let ours = summarize(&[1.9, 2.0, 2.1, 1.95, 2.05]);
+        let thesis_over = |n| Summary {
+            n,
+            mean: 2.14,
+            std: 0.08,
+        };
+        assert_eq!(as_ours, welch(&ours, &thesis_over(5)).unwrap().p);
+        assert_eq!(as_thesis, welch(&ours, &thesis_over(10)).unwrap().p);
+        // Counting 10 runs as 5 inflates the thesis' error of the mean: p comes out too large.
+        assert!(as_thesis < as_ours, "{as_thesis} {as_ours}");
+        assert!(markdown(&e, &table(&e, &runs), 600).contains("its mean over 10 runs"));
     }
 
     #[test]

@@ -961,6 +961,19 @@ fn every_shipped_experiment_runs_at_tiny_scale() {
 }
 
 #[test]
+fn reproduce_help_names_every_shipped_experiment() {
+    // The help's list is written by hand beside BUILTIN_EXPERIMENTS; this keeps them together.
+    let out = launcher(&["reproduce", "--help"]);
+    let help = String::from_utf8_lossy(&out.stdout).replace(char::is_whitespace, " ");
+    for (name, _) in launcher::experiment::BUILTIN_EXPERIMENTS {
+        assert!(
+            help.split([' ', ',']).any(|word| word == name),
+            "`reproduce --help` does not name {name}: {help}"
+        );
+    }
+}
+
+#[test]
 fn reproduce_only_runs_the_picked_cells_and_names_a_bad_pick() {
     let root = tempdir("sweep-only");
     let picked = reproduce(

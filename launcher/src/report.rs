@@ -661,9 +661,11 @@ pub fn figure(
             }
         };
         let mut mesh = chart.configure_mesh();
+        // One light line between labelled ones: plotters' default of nine is a busy grid.
         mesh.x_desc("iteration")
             .y_desc(y_desc)
-            .x_label_formatter(&x_label);
+            .x_label_formatter(&x_label)
+            .max_light_lines(1);
         if scale.log {
             // plotters would put its ticks at round heights, which are not round values.
             mesh.disable_y_mesh().y_labels(0);

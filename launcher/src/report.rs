@@ -903,7 +903,13 @@ mod tests {
             t.cells[0][r][0].thesis_p.unwrap()
         };
         let mut e = Experiment::load("table-3.1").unwrap();
-        e.seeds = 5;
+        assert_eq!(
+            e.thesis_runs,
+            Some(10),
+            "the file says the thesis' run count"
+        );
+        // Without it, the thesis' runs count as the experiment's seeds.
+        (e.seeds, e.thesis_runs) = (5, None);
         let as_ours = p_of(&e);
         e.thesis_runs = Some(10);
         let as_thesis = p_of(&e);

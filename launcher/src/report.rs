@@ -884,7 +884,8 @@ mod tests {
         // Five seeds of cops-cg on fvrs-5-5-full (mean 2.0) against Table 3.1's 2.14 +- 0.08,
         // which is a mean over 10 runs.
         let metric = "rollout/disc_return_mean";
-        let runs: Vec<_> = [1.9, 2.0, 2.1, 1.95, 2.05]
+        let finals = [1.9, 2.0, 2.1, 1.95, 2.05];
+        let runs: Vec<_> = finals
             .iter()
             .enumerate()
             .map(|(seed, v)| {
@@ -913,7 +914,7 @@ mod tests {
         let as_ours = p_of(&e);
         e.thesis_runs = Some(10);
         let as_thesis = p_of(&e);
-        let ours = summarize(&[1.9, 2.0, 2.1, 1.95, 2.05]);
+        let ours = summarize(&finals);
         let thesis_over = |n| Summary {
             n,
             mean: 2.14,

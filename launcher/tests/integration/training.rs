@@ -152,16 +152,18 @@ const EAST: f64 = 0.81;
 
 #[test]
 fn cops_cg_learns_fvrs_5_5_full_beyond_the_east_policy() {
+    // 300 of Table 3.1's 600 iterations: COPS-CG starts slowly (README, "Results"), and by
+    // 300 its seeds 1-3 are at 1.35-1.63 in Table 3.1's runs, well past the East policy.
     let finals: Vec<f64> = (1..=3)
         .map(|seed| {
             final_return(&train(
-                &config("fvrs-5-5-full", Algo::CopsCg, 600, seed, &[]),
+                &config("fvrs-5-5-full", Algo::CopsCg, 300, seed, &[]),
                 2,
             ))
         })
         .collect();
     let mean = finals.iter().sum::<f64>() / 3.0;
-    assert!(mean >= 1.0, "COPS-CG after 600 iterations: {finals:?}");
+    assert!(mean >= 1.0, "COPS-CG after 300 iterations: {finals:?}");
 }
 
 #[test]
@@ -179,13 +181,15 @@ fn trpo_learns_fvrs_5_5_full_beyond_the_east_policy() {
 }
 
 #[test]
-fn cops_cg_with_the_advantages_flipped_does_not_learn() {
+fn cops_cg_with_the_advantages_flipped_learns_to_do_worse() {
     // The same loop as training, but the learner sees negated rewards: returns and centred
-    // advantages flip sign, so the update climbs the wrong way. The returns reported are the
+    // advantages flip sign, so the update must climb the wrong way, steadily (the true
+    // return falls by 19-28 in 75 iterations on seeds 1-3, where the right sign gains). A
+    // learner that ignored the advantages' sign would not. The returns compared are the
     // true ones.
-    let mut finals = Vec::new();
+    let mut falls = Vec::new();
     for seed in 1..=3 {
-        let c = config("fvrs-5-5-full", Algo::CopsCg, 600, seed, &[]);
+        let c = config("fvrs-5-5-full", Algo::CopsCg, 75, seed, &[]);
         let mut run = InProcessRun::start(&c, 2).unwrap();
         let mut true_returns = Vec::new();
         for _ in 0..c.run.iterations {
@@ -200,10 +204,13 @@ fn cops_cg_with_the_advantages_flipped_does_not_learn() {
             true_returns.push(-row.disc_return_mean);
         }
         run.finish().unwrap();
-        finals.push(true_returns[true_returns.len() - 10..].iter().sum::<f64>() / 10.0);
+        let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len() as f64;
+        falls.push(mean(&true_returns[..10]) - mean(&true_returns[65..]));
     }
-    let mean = finals.iter().sum::<f64>() / 3.0;
-    assert!(mean < EAST, "flipped COPS-CG: {finals:?}");
+    assert!(
+        falls.iter().all(|&f| f > 15.0),
+        "flipped COPS-CG, fall of the true return from iterations 0-9 to 65-74: {falls:?}"
+    );
 }
 
 #[test]
@@ -212,12 +219,14 @@ fn with_a_wide_kl_bound_the_eta_floor_keeps_cops_learning_where_the_literal_rule
     // w_beta / eta explodes, only theta-only steps pass and push the policy back to uniform.
     // The scenario is the spec's, at its kappa 0.005 (pinned: the config's value is the grid
     // search's winner, 0.007, with which the literal rule limps along instead of stalling).
+    // By iteration 200 the literal rule has sat at about -12.9 since iteration 50 and the
+    // floored run is at about 0.97.
     let run = |floor: &str| {
         let rows = train(
             &config(
                 "fvrs-5-5-full",
                 Algo::CopsCg,
-                300,
+                200,
                 1,
                 &[
                     "algorithm.kl_bound=0.02",

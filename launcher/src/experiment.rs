@@ -39,7 +39,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 18] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 19] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -63,6 +63,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 18] = [
     (
         "grid-search",
         include_str!("../../configs/experiments/grid-search.toml"),
+    ),
+    (
+        "grid-floors",
+        include_str!("../../configs/experiments/grid-floors.toml"),
     ),
     (
         "spec-choices",

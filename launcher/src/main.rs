@@ -81,9 +81,9 @@ enum Tool {
     /// table (table.md, table.csv) and figures (SVG); finished runs are skipped.
     Reproduce {
         /// table-3.1, table-3.2, table-3.3, figure-3.2, figure-3.7, grid-search,
-        /// spec-choices, cops-longer, sensor-range, rejected-steps, cg-damping, gd-settings,
-        /// kappa-noise, pocman-cops, cops-probes, edge-rule, trpo-step, trpo-baseline, or a
-        /// file.
+        /// grid-floors, spec-choices, cops-longer, sensor-range, rejected-steps, cg-damping,
+        /// gd-settings, kappa-noise, pocman-cops, cops-probes, edge-rule, trpo-step,
+        /// trpo-baseline, or a file.
         experiment: String,
         /// Seeds per cell (1..=N) instead of the experiment's.
         #[arg(long)]

@@ -205,7 +205,8 @@ fn cops_cg_with_the_advantages_flipped_learns_to_do_worse() {
         }
         run.finish().unwrap();
         let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len() as f64;
-        falls.push(mean(&true_returns[..10]) - mean(&true_returns[65..]));
+        let last = true_returns.len() - 10;
+        falls.push(mean(&true_returns[..10]) - mean(&true_returns[last..]));
     }
     assert!(
         falls.iter().all(|&f| f > 15.0),

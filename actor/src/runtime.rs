@@ -36,6 +36,24 @@ pub struct ActorReport {
     pub steps: u64,
 }
 
+/// How long the actor has waited on the learner, as the sum of its timed waits with each
+/// counted for at most twice its timeout. A wall clock would also count time the process
+/// spent stopped (SIGSTOP, a suspended laptop): after such a pause every actor would give up
+/// at once, while the learner, paused with them, is fine.
+#[derive(Default)]
+struct Silence {
+    total: Duration,
+}
+
+impl Silence {
+    fn time<R>(&mut self, timeout: Duration, wait: impl FnOnce() -> R) -> R {
+        let start = std::time::Instant::now();
+        let result = wait();
+        self.total += start.elapsed().min(2 * timeout);
+        result
+    }
+}
+
 /// Serves work until the learner says shutdown (or goes away, which is an error).
 pub fn run_actor<T: ActorTransport, E: Env + Clone>(
     transport: &mut T,
@@ -44,12 +62,12 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
     timeouts: ActorTimeouts,
 ) -> Result<ActorReport, TransportError> {
     let mut report = ActorReport::default();
-    let mut last_word = std::time::Instant::now();
+    let mut silence = Silence::default();
     loop {
-        let answer = transport.request_work(timeouts.work)?;
+        let answer = silence.time(timeouts.work, || transport.request_work(timeouts.work))?;
         if answer.is_some() {
-            last_word = std::time::Instant::now();
-        } else if last_word.elapsed() > timeouts.learner_silence {
+            silence = Silence::default();
+        } else if silence.total > timeouts.learner_silence {
             return Err(TransportError::Disconnected(format!(
                 "no answer from the learner for {} s",
                 timeouts.learner_silence.as_secs()
@@ -66,12 +84,15 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
         };
         if sampler.policy_version() != Some(item.policy_version) {
             // A slot starts only once the weights it names are here.
-            let asked = std::time::Instant::now();
+            let mut waited = Silence::default();
             let weights = loop {
-                if let Some(w) = transport.weights(item.policy_version, timeouts.weights)? {
+                let got = waited.time(timeouts.weights, || {
+                    transport.weights(item.policy_version, timeouts.weights)
+                })?;
+                if let Some(w) = got {
                     break w;
                 }
-                if asked.elapsed() > timeouts.learner_silence {
+                if waited.total > timeouts.learner_silence {
                     return Err(TransportError::Disconnected(format!(
                         "weights version {} never came",
                         item.policy_version
@@ -85,5 +106,81 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
         transport.send_batch_with(shape, &mut |out| sampler.write(out))?;
         report.slots += 1;
         report.steps += shape.n_steps as u64;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::registry::{EnvConfig, make_env};
+    use protocol::transport::{BatchShape, SlotBatchMut, Weights};
+    use protocol::{Network, NetworkConfig};
+
+    /// A learner that answers nothing `silent` times, the first wait lasting `first_wait`
+    /// (a process stopped and continued), and then says shutdown.
+    struct Quiet {
+        silent: usize,
+        first_wait: Duration,
+        calls: usize,
+    }
+
+    impl ActorTransport for Quiet {
+        fn request_work(&mut self, timeout: Duration) -> Result<Option<WorkReply>, TransportError> {
+            self.calls += 1;
+            if self.calls > self.silent {
+                return Ok(Some(WorkReply::Shutdown));
+            }
+            std::thread::sleep(if self.calls == 1 {
+                self.first_wait
+            } else {
+                timeout
+            });
+            Ok(None)
+        }
+        fn wait_for_work(&mut self, _: Duration) -> Result<(), TransportError> {
+            Ok(())
+        }
+        fn weights(&mut self, _: u64, _: Duration) -> Result<Option<Weights>, TransportError> {
+            Ok(None)
+        }
+        fn send_batch_with(
+            &mut self,
+            _: BatchShape,
+            _: &mut dyn FnMut(SlotBatchMut<'_>),
+        ) -> Result<(), TransportError> {
+            unreachable!("no work is given")
+        }
+    }
+
+    fn serve(silent: usize, first_wait: Duration) -> Result<ActorReport, TransportError> {
+        let env = make_env(&EnvConfig::new("fvrs-5-5-full")).unwrap();
+        let spec = env.spec().clone();
+        let net = Network::new(&NetworkConfig::default(), spec.input_dim, spec.n_actions).unwrap();
+        let mut sampler = SlotSampler::new(env, net);
+        let timeouts = ActorTimeouts {
+            work: Duration::from_millis(5),
+            weights: Duration::from_millis(5),
+            learner_silence: Duration::from_millis(100),
+        };
+        let mut quiet = Quiet {
+            silent,
+            first_wait,
+            calls: 0,
+        };
+        run_actor(&mut quiet, &mut sampler, 0, timeouts)
+    }
+
+    #[test]
+    fn a_pause_longer_than_the_silence_limit_does_not_end_the_actor() {
+        assert_eq!(
+            serve(2, Duration::from_millis(300)),
+            Ok(ActorReport::default())
+        );
+    }
+
+    #[test]
+    fn a_learner_silent_past_the_limit_ends_the_actor() {
+        let e = serve(usize::MAX, Duration::from_millis(5)).unwrap_err();
+        assert!(e.to_string().contains("no answer from the learner"), "{e}");
     }
 }

@@ -45,16 +45,25 @@ pub struct InProcessRun {
     learner: Learner,
     transport: InProcessLearner,
     queue: WorkQueue,
-    actors: Vec<
-        std::thread::JoinHandle<
-            Result<actor::runtime::ActorReport, protocol::transport::TransportError>,
-        >,
-    >,
+    actors: Vec<ActorThread>,
 }
+
+type ActorThread = std::thread::JoinHandle<
+    Result<actor::runtime::ActorReport, protocol::transport::TransportError>,
+>;
 
 impl InProcessRun {
     /// Builds the learner and starts `actor_threads` actors.
     pub fn start(config: &RunConfig, actor_threads: usize) -> anyhow::Result<Self> {
+        Self::start_with(config, actor_threads, ActorTimeouts::default())
+    }
+
+    /// [`InProcessRun::start`] with the actors' `timeouts`.
+    pub fn start_with(
+        config: &RunConfig,
+        actor_threads: usize,
+        timeouts: ActorTimeouts,
+    ) -> anyhow::Result<Self> {
         let env = actor::make_env(&config.env)?;
         let spec = actor::Env::spec(&env).clone();
         let learner = Learner::new(
@@ -72,9 +81,7 @@ impl InProcessRun {
                 let mut sampler = SlotSampler::new(env.clone(), network);
                 Ok(std::thread::Builder::new()
                     .name(format!("actor-{id}"))
-                    .spawn(move || {
-                        run_actor(&mut end, &mut sampler, id, ActorTimeouts::default())
-                    })?)
+                    .spawn(move || run_actor(&mut end, &mut sampler, id, timeouts))?)
             })
             .collect::<anyhow::Result<_>>()?;
         Ok(Self {
@@ -101,12 +108,14 @@ impl InProcessRun {
     pub fn collect(&mut self) -> anyhow::Result<Vec<protocol::SlotBatch>> {
         let never = std::sync::atomic::AtomicBool::new(false);
         self.learner.begin_iteration();
-        Ok(self.queue.collect_iteration(
-            &mut self.transport,
-            &self.learner,
-            Duration::from_millis(200),
-            &never,
-        )?)
+        self.queue
+            .collect_iteration(
+                &mut self.transport,
+                &self.learner,
+                Duration::from_millis(200),
+                &never,
+            )
+            .map_err(|e| with_actor_errors(e.into(), &mut self.actors))
     }
 
     /// Stops the actors.
@@ -119,6 +128,32 @@ impl InProcessRun {
                 .map_err(|_| anyhow::anyhow!("an actor thread panicked"))??;
         }
         Ok(())
+    }
+}
+
+/// `error`, preceded by why the actor threads that have ended did so: when the learner
+/// fails because its actors are gone, their reason is the one that matters.
+/// The ended threads are joined and taken out of `actors`.
+fn with_actor_errors(error: anyhow::Error, actors: &mut Vec<ActorThread>) -> anyhow::Error {
+    let mut reasons = Vec::new();
+    let mut running = Vec::new();
+    for h in std::mem::take(actors) {
+        if !h.is_finished() {
+            running.push(h);
+            continue;
+        }
+        let name = h.thread().name().unwrap_or("an actor").to_string();
+        match h.join() {
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => reasons.push(format!("{name}: {e}")),
+            Err(_) => reasons.push(format!("{name} panicked")),
+        }
+    }
+    *actors = running;
+    if reasons.is_empty() {
+        error
+    } else {
+        error.context(reasons.join("; "))
     }
 }
 
@@ -149,7 +184,7 @@ pub fn train_in_process_until(
         learner,
         mut transport,
         queue,
-        actors,
+        mut actors,
     } = run;
     let queue = queue.with_max_rejected(config.actors.max_rejected);
     let (mut session, start) = Session::start(learner, queue, dir, &config.checkpoint, resume)?;
@@ -167,7 +202,7 @@ pub fn train_in_process_until(
             match session.iteration(&mut transport, Duration::from_millis(200), stop) {
                 Ok(done) => done,
                 Err(SessionError::Service(ServiceError::Stopped { .. })) => break,
-                Err(e) => return Err(e.into()),
+                Err(e) => return Err(with_actor_errors(e.into(), &mut actors)),
             };
         on_iteration(&row, &diagnostics);
         rows.push(row);

@@ -19,6 +19,8 @@ use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::RecvTimeoutError;
+use std::time::Duration;
 
 use crate::config::{Overrides, compose};
 use crate::experiment::{Cell, Experiment};
@@ -571,33 +573,56 @@ fn run_cell(
     }
     let mut child = command.spawn()?;
     let stdout = child.stdout.take().expect("piped");
-    let mut first = true;
-    for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-        if let Some(iteration) = learner::metrics::ProgressLine::iteration_of_text(&line) {
-            // A resumed run's first line numbers the iterations it had done before.
-            if std::mem::take(&mut first) && iteration > 0 {
-                progress.resumed(iteration);
+    let stderr = child.stderr.take().expect("piped");
+    let pid = child.id() as libc::pid_t;
+    let last_error_line = std::thread::scope(|scope| {
+        // Read as it comes, or a chatty child would fill the pipe and block.
+        let errors = scope.spawn(move || {
+            BufReader::new(stderr)
+                .lines()
+                .map_while(Result::ok)
+                .filter(|l| !l.trim().is_empty())
+                .last()
+        });
+        // Ctrl-C reaches the child through this watcher, not through its output: a child
+        // that has gone quiet (hung) must be stopped too.
+        let (done, finished) = std::sync::mpsc::channel::<()>();
+        scope.spawn(move || {
+            while let Err(RecvTimeoutError::Timeout) =
+                finished.recv_timeout(Duration::from_millis(200))
+            {
+                if stop.load(Ordering::Relaxed) {
+                    // SAFETY: kill(2) on our own child, not yet reaped: it is waited for
+                    // only after this thread has ended.
+                    unsafe {
+                        libc::kill(pid, libc::SIGTERM);
+                    }
+                    return;
+                }
             }
-            progress.iteration();
-        }
-        if stop.load(Ordering::Relaxed) {
-            // SAFETY: kill(2) on our own, not yet reaped child.
-            unsafe {
-                libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+        });
+        let mut first = true;
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(iteration) = learner::metrics::ProgressLine::iteration_of_text(&line) {
+                // A resumed run's first line numbers the iterations it had done before.
+                if std::mem::take(&mut first) && iteration > 0 {
+                    progress.resumed(iteration);
+                }
+                progress.iteration();
             }
         }
-    }
-    let output = child.wait_with_output()?;
+        drop(done);
+        errors.join().ok().flatten()
+    });
+    let status = child.wait()?;
     if stop.load(Ordering::Relaxed) {
         return Ok(false);
     }
-    if !output.status.success() {
-        let stderr = String::from_utf8_lossy(&output.stderr);
+    if !status.success() {
         anyhow::bail!(
-            "{} ({}): {}",
+            "{} ({status}): {}",
             cell.dir_name(),
-            output.status,
-            stderr.trim().lines().last().unwrap_or("")
+            last_error_line.unwrap_or_default()
         );
     }
     let target = finished(options, cell);

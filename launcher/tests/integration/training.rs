@@ -181,6 +181,34 @@ fn trpo_learns_fvrs_5_5_full_beyond_the_east_policy() {
 }
 
 #[test]
+fn when_the_actor_threads_end_the_run_fails_with_their_reason_instead_of_waiting() {
+    // Actors that give up on a learner silent for 1 ms end while it is busy elsewhere (here,
+    // asleep). Before the in-process transport noticed, the learner then waited forever.
+    let c = config("fvrs-5-5-full", Algo::CopsCg, 1, 1, &[]);
+    let timeouts = actor::runtime::ActorTimeouts {
+        work: std::time::Duration::from_millis(1),
+        weights: std::time::Duration::from_millis(1),
+        learner_silence: std::time::Duration::ZERO,
+    };
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut run = InProcessRun::start_with(&c, 2, timeouts).unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let _ = tx.send(run.collect().map(|_| ()).map_err(|e| format!("{e:#}")));
+    });
+    let outcome = rx
+        .recv_timeout(std::time::Duration::from_secs(60))
+        .expect("the run hung after its actors ended");
+    let e = outcome.expect_err("no actor was left to sample");
+    assert!(
+        e.contains("actor-0: ")
+            && e.contains("actor-1: ")
+            && e.contains("no answer from the learner"),
+        "{e}"
+    );
+}
+
+#[test]
 fn cops_cg_with_the_advantages_flipped_learns_to_do_worse() {
     // The same loop as training, but the learner sees negated rewards: returns and centred
     // advantages flip sign, so the update must climb the wrong way, steadily (the true

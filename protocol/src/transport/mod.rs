@@ -169,6 +169,7 @@ pub mod iceoryx;
 /// Both ends over channels in one process.
 pub mod in_process {
     use std::collections::HashMap;
+    use std::sync::atomic::{AtomicUsize, Ordering};
     use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
     use std::sync::{Arc, Condvar, Mutex};
     use std::time::Duration;
@@ -189,12 +190,20 @@ pub mod in_process {
         changed: Condvar,
     }
 
+    /// How many actor ends were made and how many still exist.
+    #[derive(Default)]
+    struct Ends {
+        made: AtomicUsize,
+        live: AtomicUsize,
+    }
+
     /// The learner's end; [`InProcessLearner::connect`] makes actor ends.
     pub struct InProcessLearner {
         to_learner: Sender<ToLearner>,
         inbox: Receiver<ToLearner>,
         published: Arc<Published>,
         waiting: HashMap<u32, Sender<WorkReply>>,
+        ends: Arc<Ends>,
     }
 
     /// An actor's end.
@@ -205,6 +214,13 @@ pub mod in_process {
         /// The answer channel of a request still outstanding after a timeout: asking again
         /// waits on it instead of queueing a second request.
         pending: Option<Receiver<WorkReply>>,
+        ends: Arc<Ends>,
+    }
+
+    impl Drop for InProcessActor {
+        fn drop(&mut self) {
+            self.ends.live.fetch_sub(1, Ordering::SeqCst);
+        }
     }
 
     impl Default for InProcessLearner {
@@ -221,16 +237,20 @@ pub mod in_process {
                 inbox,
                 published: Arc::default(),
                 waiting: HashMap::new(),
+                ends: Arc::default(),
             }
         }
 
         /// An actor end with id `actor_id`, for any thread.
         pub fn connect(&self, actor_id: u32) -> InProcessActor {
+            self.ends.made.fetch_add(1, Ordering::SeqCst);
+            self.ends.live.fetch_add(1, Ordering::SeqCst);
             InProcessActor {
                 actor_id,
                 to_learner: self.to_learner.clone(),
                 published: Arc::clone(&self.published),
                 pending: None,
+                ends: Arc::clone(&self.ends),
             }
         }
     }
@@ -255,6 +275,16 @@ pub mod in_process {
                     Ok(Some(LearnerEvent::WorkRequested { actor_id }))
                 }
                 Ok(ToLearner::Batch(b)) => Ok(Some(LearnerEvent::Batch(b))),
+                // Actor threads do not come back: once every end made is gone (its thread
+                // ended) and the inbox is empty, waiting on would wait forever.
+                Err(RecvTimeoutError::Timeout)
+                    if self.ends.made.load(Ordering::SeqCst) > 0
+                        && self.ends.live.load(Ordering::SeqCst) == 0 =>
+                {
+                    Err(TransportError::Disconnected(
+                        "every in-process actor has ended".into(),
+                    ))
+                }
                 Err(RecvTimeoutError::Timeout) => Ok(None),
                 // The learner holds a sender itself, so this cannot happen; say so if it does.
                 Err(RecvTimeoutError::Disconnected) => Err(TransportError::Disconnected(
@@ -441,6 +471,27 @@ pub mod in_process {
             let learner = InProcessLearner::new();
             let mut actor = learner.connect(0);
             assert_eq!(actor.weights(1, Duration::from_millis(20)).unwrap(), None);
+        }
+
+        #[test]
+        fn the_learner_hears_it_once_every_actor_end_is_gone() {
+            let mut learner = InProcessLearner::new();
+            // No actor yet: a quiet inbox is only quiet.
+            assert!(matches!(
+                learner.next_event(Duration::from_millis(10)),
+                Ok(None)
+            ));
+            let (a, b) = (learner.connect(0), learner.connect(1));
+            drop(a);
+            assert!(matches!(
+                learner.next_event(Duration::from_millis(10)),
+                Ok(None)
+            ));
+            drop(b);
+            assert!(matches!(
+                learner.next_event(Duration::from_millis(10)),
+                Err(TransportError::Disconnected(_))
+            ));
         }
     }
 }

@@ -39,7 +39,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 19] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 20] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -67,6 +67,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 19] = [
     (
         "grid-floors",
         include_str!("../../configs/experiments/grid-floors.toml"),
+    ),
+    (
+        "discount-from",
+        include_str!("../../configs/experiments/discount-from.toml"),
     ),
     (
         "spec-choices",

@@ -99,6 +99,31 @@ impl IterationBatch {
     }
 
     /// Mean undiscounted return, mean discounted return and mean length over the episodes.
+    /// `sum_{h >= t} gamma^h r_h` within each episode (h and t counted from the episode's
+    /// start): the thesis' eq. 2.22 read literally, [`Self::discounted_returns`] times
+    /// `gamma^t`.
+    pub fn returns_discounted_from_start(&self, rewards: &[f64], discount: f64) -> Vec<f64> {
+        let mut q = vec![0.0; self.len()];
+        for e in 0..self.n_episodes() {
+            let steps = self.episode(e);
+            let mut weight = 1.0;
+            let weighted: Vec<f64> = steps
+                .clone()
+                .map(|i| {
+                    let w = weight * rewards[i];
+                    weight *= discount;
+                    w
+                })
+                .collect();
+            let mut acc = 0.0;
+            for (k, i) in steps.enumerate().rev() {
+                acc += weighted[k];
+                q[i] = acc;
+            }
+        }
+        q
+    }
+
     pub fn rollout_stats(&self, discount: f64) -> RolloutStats {
         let q = self.discounted_returns(&self.rewards, discount);
         let n = self.n_episodes() as f64;
@@ -198,6 +223,9 @@ mod tests {
         assert_eq!(stats.disc_return_mean, (1.75 + 1.5) / 2.0);
         assert_eq!(stats.ep_len_mean, 2.5);
         assert_eq!(batch.step_in_episode(), [0, 1, 2, 0, 1]);
+        // The thesis' literal gamma^h: each episode's clock starts again at its first step.
+        let from_start = batch.returns_discounted_from_start(&batch.rewards, 0.5);
+        assert_eq!(from_start, [1.75, 0.75, 0.25, 1.5, 0.5]);
     }
 
     #[test]

@@ -152,6 +152,19 @@ pub enum EtaFloor {
     Q,
 }
 
+/// Where the Monte-Carlo return's discount starts (algorithms.md Section 2).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DiscountFrom {
+    /// `Qhat_t = sum_{h >= t} gamma^(h-t) r_h`: rllab's `discount_cumsum`, the spec's.
+    #[default]
+    Step,
+    /// `sum_{h >= t} gamma^h r_h = gamma^t Qhat_t`: the thesis' eq. 2.22 and Algorithm 1
+    /// read literally (the spec calls it a typo), the unbiased gradient of the discounted
+    /// return. Not in the spec: an experiment (`results/discount-from`).
+    Start,
+}
+
 /// `[algorithm]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -202,6 +215,10 @@ pub struct AlgorithmConfig {
     /// configs that never set it resolve as before.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub theta_init_limit: Option<f64>,
+    /// Where the returns' discount starts. Absent: `step`, the spec's. Not written when
+    /// absent, so configs that never set it resolve as before.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub discount_from: Option<DiscountFrom>,
 }
 
 impl Default for AlgorithmConfig {
@@ -234,6 +251,7 @@ impl Default for AlgorithmConfig {
             cma_lambda: 0,
             cma_separable: false,
             theta_init_limit: None,
+            discount_from: None,
         }
     }
 }

@@ -6,7 +6,7 @@ use protocol::{EnvSpec, Network, NetworkConfig, SlotBatchView, stream_rng};
 
 use crate::baseline::Baseline;
 use crate::batch::{IterationBatch, center};
-use crate::config::{Algo, AlgorithmConfig, SamplingConfig};
+use crate::config::{Algo, AlgorithmConfig, DiscountFrom, SamplingConfig};
 use crate::es::Strategy;
 use crate::metrics::TrainMetrics;
 use crate::natural::entropy;
@@ -376,7 +376,12 @@ impl Learner {
                 *r += self.config.entcoeff * h;
             }
         }
-        let returns = batch.discounted_returns(&rewards, self.spec.discount);
+        let returns = match self.config.discount_from.unwrap_or_default() {
+            DiscountFrom::Step => batch.discounted_returns(&rewards, self.spec.discount),
+            DiscountFrom::Start => {
+                batch.returns_discounted_from_start(&rewards, self.spec.discount)
+            }
+        };
         let mut baseline_rng = stream_rng(self.seed, &[BASELINE_STREAM, iteration]);
         let values = self.baseline.values(
             &batch,

@@ -181,6 +181,18 @@ fn trpo_learns_fvrs_5_5_full_beyond_the_east_policy() {
 }
 
 #[test]
+fn returns_discounted_from_the_start_change_the_update_but_not_the_reported_return() {
+    // The option reweighs the advantages only: iteration 0 samples the same episodes (the
+    // same logged returns), and its update, hence everything after, differs.
+    let rows = |sets: &[&str]| train(&config("fvrs-5-5-full", Algo::CopsCg, 3, 1, sets), 1);
+    let (step, start) = (rows(&[]), rows(&["algorithm.discount_from=\"start\""]));
+    assert_eq!(step[0].disc_return_mean, start[0].disc_return_mean);
+    assert!(step[0].kl.is_finite() && start[0].kl.is_finite());
+    assert_ne!(step[0].kl, start[0].kl);
+    assert_ne!(step[2].disc_return_mean, start[2].disc_return_mean);
+}
+
+#[test]
 fn when_the_actor_threads_end_the_run_fails_with_their_reason_instead_of_waiting() {
     // Actors that give up on a learner silent for 1 ms end while it is busy elsewhere (here,
     // asleep). Before the in-process transport noticed, the learner then waited forever.

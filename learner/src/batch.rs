@@ -98,32 +98,33 @@ impl IterationBatch {
         q
     }
 
-    /// Mean undiscounted return, mean discounted return and mean length over the episodes.
     /// `sum_{h >= t} gamma^h r_h` within each episode (h and t counted from the episode's
     /// start): the thesis' eq. 2.22 read literally, [`Self::discounted_returns`] times
-    /// `gamma^t`.
+    /// `gamma^t`. Summed as written, not as that product: the two round differently, and
+    /// `results/discount-from` was made with this sum (the product's runs part from row 63).
     pub fn returns_discounted_from_start(&self, rewards: &[f64], discount: f64) -> Vec<f64> {
         let mut q = vec![0.0; self.len()];
         for e in 0..self.n_episodes() {
             let steps = self.episode(e);
-            let mut weight = 1.0;
-            let weighted: Vec<f64> = steps
+            let mut acc = 0.0;
+            let first = steps.start;
+            let weights: Vec<f64> = steps
                 .clone()
-                .map(|i| {
-                    let w = weight * rewards[i];
-                    weight *= discount;
-                    w
+                .scan(1.0, |w, _| {
+                    let now = *w;
+                    *w *= discount;
+                    Some(now)
                 })
                 .collect();
-            let mut acc = 0.0;
-            for (k, i) in steps.enumerate().rev() {
-                acc += weighted[k];
+            for i in steps.rev() {
+                acc += weights[i - first] * rewards[i];
                 q[i] = acc;
             }
         }
         q
     }
 
+    /// Mean undiscounted return, mean discounted return and mean length over the episodes.
     pub fn rollout_stats(&self, discount: f64) -> RolloutStats {
         let q = self.discounted_returns(&self.rewards, discount);
         let n = self.n_episodes() as f64;

@@ -38,6 +38,9 @@ impl Tiger {
             discount: 0.95,
             horizon: Some(20),
             reward_scale: 1.0,
+            // Options that change the dynamics but not the shapes above (a tunable
+            // accuracy, say) belong here as `key=value` text: they enter the spec hash.
+            options: String::new(),
         };
         Self {
             clock: EpisodeClock::new(spec.horizon),

@@ -85,6 +85,7 @@ impl Fvrs {
             discount,
             horizon,
             reward_scale,
+            options: String::new(),
         }
     }
 

@@ -59,7 +59,8 @@ struct EnvArgs {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Prints the environment's spec: input_dim, n_actions, discount, horizon, reward_scale.
+    /// Prints the environment's spec: input_dim, n_actions, discount, horizon, reward_scale,
+    /// and the options that differ from their defaults.
     #[command(after_help = format!("Environment ids: {}", actor::ENV_IDS.join(", ")))]
     Info {
         #[command(flatten)]
@@ -168,6 +169,8 @@ struct InfoReport<'a> {
     /// 0 means no cap.
     horizon: u32,
     reward_scale: f64,
+    /// The dynamics options that differ from their defaults; empty when none do.
+    options: &'a str,
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -212,6 +215,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 discount: spec.discount,
                 horizon: spec.horizon.unwrap_or(0),
                 reward_scale: spec.reward_scale,
+                options: &spec.options,
             };
             if json {
                 println!("{}", serde_json::to_string(&report)?);
@@ -222,6 +226,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("discount      {}", report.discount);
                 println!("horizon       {}", horizon_text(report.horizon));
                 println!("reward_scale  {}", report.reward_scale);
+                let options = if report.options.is_empty() {
+                    "defaults"
+                } else {
+                    report.options
+                };
+                println!("options       {options}");
             }
         }
         Command::Rollout {

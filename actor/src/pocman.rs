@@ -314,6 +314,7 @@ impl Pocman {
             discount,
             horizon,
             reward_scale,
+            options: String::new(),
         }
     }
 

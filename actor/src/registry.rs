@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::env::{Env, EnvRng, Step};
 use crate::fvrs::{Fvrs, Variant};
 use crate::pocman::{Pocman, PocmanOptions, SmellRule};
-use crate::rocks::{EdgeRule, Layout, RockGrid};
+use crate::rocks::{EdgeRule, Layout, RockGrid, reward};
 use crate::rocksample::RockSample;
 
 /// Every built-in environment id.
@@ -55,6 +55,10 @@ pub struct EnvConfig {
     /// RockSample/FVRS: the sensor's half-efficiency distance d0.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub half_efficiency_distance: Option<f64>,
+    /// RockSample/FVRS: the reward, in standard units, of a move across the N, S or W edge
+    /// and of a Sample on an empty cell or a collected rock (default -100).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub penalty: Option<f64>,
     /// Pocman: which cells pocman smells food in.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub smell: Option<SmellRule>,
@@ -198,6 +202,13 @@ pub fn fvrs_half_efficiency_distance(n: usize) -> f64 {
     (n as f64 - 1.0) * std::f64::consts::SQRT_2 / 4.0
 }
 
+/// The canonical text of the dynamics options that differ from their defaults (`key=value`,
+/// in a fixed order, joined by `,`): [`EnvSpec::options`], which enters the spec hash.
+fn options_text(options: &[(&str, String)]) -> String {
+    let parts: Vec<String> = options.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    parts.join(",")
+}
+
 /// Builds the environment `config` describes.
 pub fn make_env(config: &EnvConfig) -> Result<AnyEnv, EnvError> {
     let id = config.id.as_str();
@@ -242,6 +253,9 @@ pub fn make_env(config: &EnvConfig) -> Result<AnyEnv, EnvError> {
             if config.half_efficiency_distance.is_some() {
                 return not_for("half_efficiency_distance");
             }
+            if config.penalty.is_some() {
+                return not_for("penalty");
+            }
             let ghosts = match config.ghosts {
                 None => 4,
                 Some(g) if g <= 4 => g,
@@ -253,13 +267,25 @@ pub fn make_env(config: &EnvConfig) -> Result<AnyEnv, EnvError> {
                 smell: config.smell.unwrap_or_default(),
                 history_length: history(DEFAULT_HISTORY_LENGTH)?,
             };
-            let spec = Pocman::spec_for(
+            let mut spec = Pocman::spec_for(
                 id,
                 options.history_length,
                 discount(POCMAN_DISCOUNT)?,
                 horizon(POCMAN_HORIZON),
                 reward_scale(1.0)?,
             );
+            let defaults = PocmanOptions::default();
+            let mut changed = Vec::new();
+            if options.ghosts != defaults.ghosts {
+                changed.push(("ghosts", options.ghosts.to_string()));
+            }
+            if options.extra_ghost {
+                changed.push(("extra_ghost", "true".to_string()));
+            }
+            if options.smell != defaults.smell {
+                changed.push(("smell", format!("{:?}", options.smell).to_lowercase()));
+            }
+            spec.options = options_text(&changed);
             AnyEnv::Pocman(Box::new(Pocman::new(spec, options)))
         }
         Family::RockSample { n, k } | Family::Fvrs { n, k, .. } => {
@@ -285,14 +311,36 @@ pub fn make_env(config: &EnvConfig) -> Result<AnyEnv, EnvError> {
                     ));
                 }
             };
-            let grid = Arc::new(RockGrid::new(layout, config.edge.unwrap_or_default(), d0));
+            let penalty = match config.penalty {
+                None => reward::DEFAULT_PENALTY,
+                Some(p) if p.is_finite() && p <= 0.0 => p,
+                Some(_) => return Err(bad("penalty", "expected a finite number <= 0")),
+            };
+            let edge = config.edge.unwrap_or_default();
+            let default_d0 = if is_fvrs {
+                fvrs_half_efficiency_distance(n)
+            } else {
+                ROCKSAMPLE_HALF_EFFICIENCY_DISTANCE
+            };
+            let mut changed = Vec::new();
+            if edge != EdgeRule::default() {
+                changed.push(("edge", "stay".to_string()));
+            }
+            if d0 != default_d0 {
+                changed.push(("half_efficiency_distance", format!("{d0:?}")));
+            }
+            if penalty != reward::DEFAULT_PENALTY {
+                changed.push(("penalty", format!("{penalty:?}")));
+            }
+            let grid = Arc::new(RockGrid::new(layout, edge, d0).with_penalty(penalty));
             let discount = discount(ROCK_DISCOUNT)?;
             let horizon = horizon(rock_horizon(n, k));
             match family {
                 Family::RockSample { .. } => {
                     let h = history(DEFAULT_HISTORY_LENGTH)?;
-                    let spec =
+                    let mut spec =
                         RockSample::spec_for(id, &grid, h, discount, horizon, reward_scale(1.0)?);
+                    spec.options = options_text(&changed);
                     AnyEnv::RockSample(RockSample::new(grid, spec, h))
                 }
                 Family::Fvrs { variant, .. } => {
@@ -309,7 +357,8 @@ pub fn make_env(config: &EnvConfig) -> Result<AnyEnv, EnvError> {
                         },
                     };
                     let scale = reward_scale(FVRS_REWARD_SCALE)?;
-                    let spec = Fvrs::spec_for(id, &grid, variant, h, discount, horizon, scale);
+                    let mut spec = Fvrs::spec_for(id, &grid, variant, h, discount, horizon, scale);
+                    spec.options = options_text(&changed);
                     AnyEnv::Fvrs(Fvrs::new(grid, spec, variant, h))
                 }
                 Family::Pocman => unreachable!(),
@@ -445,6 +494,27 @@ mod tests {
                 },
                 "half_efficiency_distance",
             ),
+            (
+                EnvConfig {
+                    penalty: Some(-10.0),
+                    ..EnvConfig::new("pocman")
+                },
+                "penalty",
+            ),
+            (
+                EnvConfig {
+                    penalty: Some(10.0),
+                    ..EnvConfig::new("fvrs-5-7-noise")
+                },
+                "penalty",
+            ),
+            (
+                EnvConfig {
+                    penalty: Some(f64::NAN),
+                    ..EnvConfig::new("rocksample-5-5")
+                },
+                "penalty",
+            ),
         ];
         for (config, option) in cases {
             let err = make_env(&config).unwrap_err().to_string();
@@ -453,6 +523,53 @@ mod tests {
                 "{err} should name {option}"
             );
         }
+    }
+
+    #[test]
+    fn options_away_from_their_defaults_are_in_the_spec_and_defaults_are_not() {
+        let options = |config: EnvConfig| make_env(&config).unwrap().spec().options.clone();
+        assert_eq!(options(EnvConfig::new("fvrs-5-7-noise")), "");
+        // Set to their defaults, options leave the spec (and its hash) as it was.
+        let defaults = EnvConfig {
+            penalty: Some(-100.0),
+            edge: Some(EdgeRule::Terminate),
+            half_efficiency_distance: Some(fvrs_half_efficiency_distance(5)),
+            ..EnvConfig::new("fvrs-5-7-noise")
+        };
+        assert_eq!(options(defaults), "");
+        let changed = EnvConfig {
+            penalty: Some(-10.0),
+            edge: Some(EdgeRule::Stay),
+            half_efficiency_distance: Some(20.0),
+            ..EnvConfig::new("fvrs-5-7-noise")
+        };
+        assert_eq!(
+            options(changed),
+            "edge=stay,half_efficiency_distance=20.0,penalty=-10.0"
+        );
+        let pocman = EnvConfig {
+            ghosts: Some(2),
+            extra_ghost: Some(true),
+            smell: Some(SmellRule::Manhattan),
+            ..EnvConfig::new("pocman")
+        };
+        assert_eq!(options(pocman), "ghosts=2,extra_ghost=true,smell=manhattan");
+        assert_eq!(options(EnvConfig::new("pocman")), "");
+    }
+
+    #[test]
+    fn the_penalty_reaches_the_simulator() {
+        let mut env = make_env(&EnvConfig {
+            penalty: Some(-10.0),
+            ..EnvConfig::new("fvrs-5-5-full")
+        })
+        .unwrap();
+        let mut rng = protocol::stream_rng(1, &[]);
+        env.reset(&mut rng);
+        // West from the start cell (0, 2): the edge, -10 in standard units, x 0.1.
+        let step = env.step(crate::rocks::action::WEST, &mut rng);
+        assert!((step.reward - -1.0).abs() < 1e-6, "{step:?}");
+        assert!(step.terminated);
     }
 
     #[test]

@@ -14,14 +14,14 @@ use serde::{Deserialize, Serialize};
 pub mod reward {
     /// East from the last column: the robot leaves the grid, episode over.
     pub const EXIT: f64 = 10.0;
-    /// North, South or West across the grid edge.
-    pub const EDGE: f64 = -100.0;
     /// Sample on a good rock not yet collected.
     pub const GOOD_SAMPLE: f64 = 10.0;
     /// Sample on a bad rock not yet collected.
     pub const BAD_SAMPLE: f64 = -10.0;
-    /// Sample on a cell without a rock, or on a rock already collected.
-    pub const EMPTY_SAMPLE: f64 = -100.0;
+    /// The default of the env option `penalty`: the reward of a move North, South or West
+    /// across the grid edge, and of a Sample on a cell without a rock or on a rock already
+    /// collected.
+    pub const DEFAULT_PENALTY: f64 = -100.0;
 }
 
 /// Action indices shared by both environments; RockSample's Check(i) is `CHECK_BASE + i`.
@@ -38,10 +38,10 @@ pub mod action {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum EdgeRule {
-    /// -100 and the episode ends (the thesis; the authors' own model).
+    /// The penalty and the episode ends (the thesis; the authors' own model).
     #[default]
     Terminate,
-    /// -100 and the robot stays where it is (POMCP, DESPOT).
+    /// The penalty and the robot stays where it is (POMCP, DESPOT).
     Stay,
 }
 
@@ -149,6 +149,9 @@ impl RockState {
 pub struct RockGrid {
     pub layout: Layout,
     pub edge: EdgeRule,
+    /// The reward of a move across the N, S or W edge and of a Sample on an empty cell or a
+    /// collected rock, in standard units (the env option `penalty`).
+    pub penalty: f64,
     /// `rock_at[y * n + x]`: the rock on that cell, if any.
     rock_at: Vec<Option<u8>>,
     /// `accuracy[(y * n + x) * k + i]`: the chance a reading of rock i from (x, y) is right.
@@ -181,9 +184,17 @@ impl RockGrid {
         Self {
             layout,
             edge,
+            penalty: reward::DEFAULT_PENALTY,
             rock_at,
             accuracy,
         }
+    }
+
+    /// The same grid with `penalty` (standard units) for the edge and the empty Sample.
+    /// The thesis' own FVRS appears to have used -10 (`results/penalty-scale`).
+    pub fn with_penalty(mut self, penalty: f64) -> Self {
+        self.penalty = penalty;
+        self
     }
 
     pub fn n(&self) -> usize {
@@ -226,7 +237,7 @@ impl RockGrid {
         // Across the N, S or W edge the robot stays put either way; only the episode's fate
         // depends on the rule.
         let edge = Outcome {
-            reward: reward::EDGE,
+            reward: self.penalty,
             terminated: self.edge == EdgeRule::Terminate,
         };
         let moved = Outcome {
@@ -267,7 +278,7 @@ impl RockGrid {
                             reward::BAD_SAMPLE
                         }
                     }
-                    _ => reward::EMPTY_SAMPLE,
+                    _ => self.penalty,
                 };
                 Outcome {
                     reward,
@@ -468,6 +479,38 @@ mod tests {
         );
         assert_eq!(g.act(&mut s, action::EAST), outcome(0.0, false));
         assert_eq!((s.x, s.y), (1, 4));
+    }
+
+    #[test]
+    fn the_penalty_option_sets_the_edge_and_the_empty_sample_and_nothing_else() {
+        let g = grid(5, 5, EdgeRule::Terminate).with_penalty(-10.0);
+        let outcome = |reward, terminated| Outcome { reward, terminated };
+        let mut s = g.start_state(0b01000);
+        assert_eq!(g.act(&mut s, action::WEST), outcome(-10.0, true), "W edge");
+        assert_eq!(
+            g.act(&mut s, action::SAMPLE),
+            outcome(-10.0, false),
+            "no rock"
+        );
+        s.x = 2;
+        assert_eq!(
+            g.act(&mut s, action::SAMPLE),
+            outcome(10.0, false),
+            "good rock"
+        );
+        assert_eq!(
+            g.act(&mut s, action::SAMPLE),
+            outcome(-10.0, false),
+            "collected"
+        );
+        s.x = 4;
+        s.y = 1;
+        assert_eq!(
+            g.act(&mut s, action::SAMPLE),
+            outcome(-10.0, false),
+            "bad rock"
+        );
+        assert_eq!(g.act(&mut s, action::EAST), outcome(10.0, true), "exit");
     }
 
     #[test]

@@ -66,6 +66,7 @@ impl RockSample {
             discount,
             horizon,
             reward_scale,
+            options: String::new(),
         }
     }
 

@@ -567,6 +567,7 @@ pub(crate) mod tests {
             discount: 0.9,
             horizon: Some(10),
             reward_scale: 1.0,
+            options: String::new(),
         };
         Learner::new(
             spec,

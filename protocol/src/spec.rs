@@ -22,6 +22,12 @@ pub struct EnvSpec {
     pub horizon: Option<u32>,
     /// Factor applied to every reward before it leaves the actor.
     pub reward_scale: f64,
+    /// The env's dynamics options that differ from their defaults, as canonical text
+    /// (`penalty=-10.0,edge=stay`); empty when there are none, as for every custom env that
+    /// does not set it. It enters the spec hash, so a learner and an actor (or a checkpoint
+    /// and a resumed run) that disagree on, say, the penalty refuse each other.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub options: String,
 }
 
 /// Why a spec is not usable.
@@ -76,6 +82,10 @@ pub fn spec_hash(spec: &EnvSpec, network: &crate::Network) -> u64 {
         spec.horizon,
         spec.reward_scale
     );
+    // No options add nothing: a custom env that never sets them hashes as it did before.
+    if !spec.options.is_empty() {
+        text.push_str(&format!("|options:{}", spec.options));
+    }
     for b in network.blocks() {
         text.push_str(&format!("|{}@{}:{:?}", b.name, b.offset, b.shape));
     }
@@ -96,6 +106,7 @@ mod tests {
             discount: 0.99,
             horizon: Some(400),
             reward_scale: 1.0,
+            options: String::new(),
         }
     }
 
@@ -113,6 +124,12 @@ mod tests {
         });
         let wider = crate::Network::new(&wider, 210, 4).unwrap();
         assert_ne!(h, spec_hash(&pocman_like(), &wider));
+        let mut penalised = pocman_like();
+        penalised.options = "penalty=-10.0".into();
+        let p = spec_hash(&penalised, &mlp);
+        assert_ne!(h, p);
+        penalised.options = "penalty=-20.0".into();
+        assert_ne!(p, spec_hash(&penalised, &mlp));
     }
 
     #[test]

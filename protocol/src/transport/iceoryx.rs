@@ -34,8 +34,9 @@ use super::{
 use crate::EnvSpec;
 use crate::batch::{BatchMeta, SlotBatchView};
 
-/// The wire protocol's version; a peer with another one is refused.
-pub const PROTOCOL_VERSION: u32 = 2;
+/// The wire protocol's version; a peer with another one is refused. 3: the spec message
+/// carries the env's options (`CopsSpec.options`).
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The header of a weights message: `n_candidates` parameter vectors of `n_params` floats.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
@@ -85,6 +86,8 @@ pub struct BatchHeader {
 
 /// Bytes of an env id on the wire.
 pub const MAX_ENV_ID: usize = 64;
+/// Bytes of an env's options text ([`EnvSpec::options`]) on the wire.
+pub const MAX_ENV_OPTIONS: usize = 192;
 
 /// An actor announces its environment.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -100,8 +103,10 @@ pub struct SpecMessage {
     pub horizon: u64,
     pub reward_scale: f64,
     pub id_len: u32,
-    pub reserved: u32,
+    pub options_len: u32,
     pub id: [u8; MAX_ENV_ID],
+    /// UTF-8, `options_len` bytes used; the rest zero.
+    pub options: [u8; MAX_ENV_OPTIONS],
 }
 
 impl SpecMessage {
@@ -115,6 +120,15 @@ impl SpecMessage {
         }
         let mut id = [0u8; MAX_ENV_ID];
         id[..bytes.len()].copy_from_slice(bytes);
+        let text = spec.options.as_bytes();
+        if text.len() > MAX_ENV_OPTIONS {
+            return Err(TransportError::Other(format!(
+                "env options `{}` are longer than {MAX_ENV_OPTIONS} bytes",
+                spec.options
+            )));
+        }
+        let mut options = [0u8; MAX_ENV_OPTIONS];
+        options[..text.len()].copy_from_slice(text);
         Ok(Self {
             protocol_version: PROTOCOL_VERSION,
             actor_id,
@@ -124,14 +138,18 @@ impl SpecMessage {
             horizon: u64::from(spec.horizon.unwrap_or(0)),
             reward_scale: spec.reward_scale,
             id_len: bytes.len() as u32,
-            reserved: 0,
+            options_len: text.len() as u32,
             id,
+            options,
         })
     }
 
     fn decode(&self) -> Result<EnvSpec, String> {
         let len = (self.id_len as usize).min(MAX_ENV_ID);
         let id = std::str::from_utf8(&self.id[..len]).map_err(|_| "env id is not UTF-8")?;
+        let len = (self.options_len as usize).min(MAX_ENV_OPTIONS);
+        let options =
+            std::str::from_utf8(&self.options[..len]).map_err(|_| "env options are not UTF-8")?;
         let spec = EnvSpec {
             id: id.to_string(),
             input_dim: self.input_dim as usize,
@@ -139,6 +157,7 @@ impl SpecMessage {
             discount: self.discount,
             horizon: (self.horizon > 0).then_some(self.horizon.min(u64::from(u32::MAX)) as u32),
             reward_scale: self.reward_scale,
+            options: options.to_string(),
         };
         spec.validate().map_err(|e| e.to_string())?;
         Ok(spec)
@@ -1167,6 +1186,7 @@ mod tests {
             discount: 0.95,
             horizon: None,
             reward_scale: 1.0,
+            options: "listen_accuracy=0.85".into(),
         };
         // The actor starts first: its announcement waits in the spec history until the
         // learner shows up.

@@ -55,7 +55,12 @@ impl Algo {
     pub fn unread_keys(self) -> &'static [&'static str] {
         match self {
             Algo::CopsCg | Algo::CopsGd => &[],
-            _ => &["entropy_loss_bound", "line_search", "eta_floor"],
+            _ => &[
+                "entropy_loss_bound",
+                "line_search",
+                "eta_floor",
+                "dual_start",
+            ],
         }
     }
 
@@ -130,7 +135,31 @@ pub enum LineSearch {
     /// that `Beta` runs into (README, "Results").
     #[serde(rename = "beta-joint")]
     BetaJoint,
+    /// The COPOS code's whole rule (`eta_search` in the authors' trpo_mpi fork): 10
+    /// bisection steps on a ratio r in [0.1, 10] from r = 10, candidates `eta' = r eta` for
+    /// both blocks, keeping the best surrogate among those with KL(old || new) <= epsilon (no
+    /// improvement over the old policy asked; a better candidate becomes the base that later
+    /// ratios multiply); then omega re-solved at the chosen eta, and that step taken
+    /// unconditionally, even when no candidate passed. Not in the spec: an experiment
+    /// (`results/penalty-scale`). Its dual starts cold unless `dual_start` says otherwise.
+    Copos,
 }
+
+/// Where COPS' dual solver starts each iteration.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DualStart {
+    /// From the previous iteration's solution.
+    #[default]
+    Warm,
+    /// From (eta, omega) = (1, 0.5), as the COPOS code does. Near a uniform policy with
+    /// epsilon = kappa the dual depends on eta + omega only, so where the solver lands on
+    /// that ridge depends on where it starts.
+    Cold,
+}
+
+/// The cold start of COPS' dual: the COPOS code's (eta, omega).
+pub const DUAL_COLD_START: (f64, f64) = (1.0, 0.5);
 
 /// How COPS-CG keeps eta from collapsing (algorithms.md Section 3, "eta at its lower bound").
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -219,6 +248,11 @@ pub struct AlgorithmConfig {
     /// absent, so configs that never set it resolve as before.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub discount_from: Option<DiscountFrom>,
+    /// Where COPS' dual starts. Absent: `cold` with `line_search = "copos"` (the COPOS
+    /// code), `warm` otherwise. Not written when absent, so configs that never set it
+    /// resolve as before.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dual_start: Option<DualStart>,
 }
 
 impl Default for AlgorithmConfig {
@@ -252,6 +286,7 @@ impl Default for AlgorithmConfig {
             cma_separable: false,
             theta_init_limit: None,
             discount_from: None,
+            dual_start: None,
         }
     }
 }
@@ -299,6 +334,14 @@ pub struct ConfigError {
 }
 
 impl AlgorithmConfig {
+    /// `dual_start` resolved: absent, `cold` for the COPOS line search and `warm` otherwise.
+    pub fn dual_start(&self) -> DualStart {
+        self.dual_start.unwrap_or(match self.line_search {
+            LineSearch::Copos => DualStart::Cold,
+            _ => DualStart::Warm,
+        })
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         let fail = |key, expected| Err(ConfigError { key, expected });
         if !(self.kl_bound.is_finite() && self.kl_bound > 0.0) {
@@ -318,6 +361,16 @@ impl AlgorithmConfig {
         }
         if self.line_search_max_tries == 0 {
             return fail("algorithm.line_search_max_tries", "at least 1");
+        }
+        // The COPOS rule sets the beta step from its own eta (w_beta / eta'): a floor that
+        // only changes the beta step's scale would be silently ignored.
+        if self.line_search == LineSearch::Copos
+            && matches!(self.eta_floor, EtaFloor::Cap | EtaFloor::Q)
+        {
+            return fail(
+                "algorithm.eta_floor",
+                "`none` or `trpo` with line_search = \"copos\" (its eta search sets the beta step)",
+            );
         }
         if !(self.entcoeff.is_finite() && self.entcoeff >= 0.0) {
             return fail("algorithm.entcoeff", "a finite number >= 0");

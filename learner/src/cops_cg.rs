@@ -7,9 +7,10 @@
 //! 4. the dual over (eta, omega) (Appendix C, eq. C.14), floored per `eta_floor`;
 //! 5. the update: theta in closed form, `theta_new = (eta theta_old + w_theta) / (eta + omega)`
 //!    (exact for the log-linear part), and `beta_new = beta_old + s w_beta / eta` with a
-//!    backtracking line search on s (or on the joint step, or on eta: `line_search`).
+//!    backtracking line search on s (or on the joint step, or on eta: `line_search`), or
+//!    the COPOS code's bisection on eta followed by an unconditional step (`copos`).
 
-use crate::config::{AlgorithmConfig, EtaFloor, LineSearch};
+use crate::config::{AlgorithmConfig, DUAL_COLD_START, DualStart, EtaFloor, LineSearch};
 use crate::dual::{Dual, DualSolution};
 use crate::natural::{dot, fisher_vector_product, natural_direction, safe_ln, score_gradient};
 use crate::update::{UpdateInput, UpdateOutcome};
@@ -36,6 +37,10 @@ struct Proposal {
     multipliers: Multipliers,
     /// theta's closed-form update.
     closed_theta: Vec<f64>,
+    /// `log pi_old` and the compatible advantage, `N x A`: the dual's data, kept for the
+    /// COPOS rule's re-solve of omega.
+    log_old: Vec<f64>,
+    ftilde: Vec<f64>,
 }
 
 fn propose(
@@ -73,7 +78,11 @@ fn propose(
         }
     }
     let log_old: Vec<f64> = input.probs_old.iter().map(|&p| safe_ln(p)).collect();
-    // 4. The dual, warm-started, then the floor on eta.
+    // 4. The dual, warm- or cold-started, then the floor on eta.
+    let start = match config.dual_start() {
+        DualStart::Warm => warm,
+        DualStart::Cold => DUAL_COLD_START,
+    };
     let dual = Dual::new(
         &log_old,
         &ftilde,
@@ -82,7 +91,7 @@ fn propose(
         config.kl_bound,
         config.entropy_loss_bound,
     );
-    let solution = dual.solve(warm);
+    let solution = dual.solve(start);
     let fw = fisher_vector_product(input.forward, &w, damping);
     let w_fisher_w = dot(&w, &fw);
     // TRPO's full step has eta = sqrt(w^T (F + lambda I) w / (2 epsilon)).
@@ -103,6 +112,8 @@ fn propose(
         solution,
         multipliers,
         closed_theta,
+        log_old,
+        ftilde,
     })
 }
 
@@ -132,17 +143,144 @@ fn candidate(
                 out[j] += s * p.multipliers.beta_scale * w[j];
             }
         }
-        LineSearch::Eta => {
-            let eta_s = eta / s;
-            for j in theta.clone() {
-                out[j] = (eta_s * out[j] + w[j]) / (eta_s + omega);
-            }
-            for j in 0..theta.start {
-                out[j] += w[j] / eta_s;
-            }
-        }
+        LineSearch::Eta => return at_eta(params, theta, w, eta / s, omega),
+        LineSearch::Copos => unreachable!("the COPOS rule builds its candidates by at_eta"),
     }
     out
+}
+
+/// The parameters both blocks take at multipliers (eta, omega): theta's closed form and
+/// the beta step `w_beta / eta`.
+fn at_eta(
+    params: &[f64],
+    theta: std::ops::Range<usize>,
+    w: &[f64],
+    eta: f64,
+    omega: f64,
+) -> Vec<f64> {
+    let mut out = params.to_vec();
+    for j in theta.clone() {
+        out[j] = (eta * out[j] + w[j]) / (eta + omega);
+    }
+    for j in 0..theta.start {
+        out[j] += w[j] / eta;
+    }
+    out
+}
+
+/// What the COPOS code's eta search found.
+#[derive(Clone, Debug, PartialEq)]
+struct EtaSearch {
+    /// The best candidate's eta, or the starting eta when none passed.
+    eta: f64,
+    /// Whether any candidate had KL <= epsilon.
+    passed: bool,
+    /// Every eta tried, in order.
+    tried: Vec<f64>,
+}
+
+/// The COPOS code's `eta_search`: 10 bisection steps on a ratio r in [0.1, 10], starting at
+/// r = 10, each trying `r * eta`. A candidate whose KL is at most `kl_bound` moves the upper
+/// end of the bracket to r and, when its surrogate beats every earlier passing one (no
+/// improvement over the old policy is asked), becomes the new `eta` that later ratios
+/// multiply; any other moves the lower end. `evaluate(eta)` gives (KL, surrogate), `None`
+/// when not finite (a failing candidate, as NaN fails the code's test).
+fn eta_search(
+    eta: f64,
+    kl_bound: f64,
+    mut evaluate: impl FnMut(f64) -> Option<(f64, f64)>,
+) -> EtaSearch {
+    const STEPS: usize = 10;
+    let (mut low, mut high) = (0.1, 10.0);
+    let mut ratio = high;
+    let mut base = eta;
+    let mut best_gain = f64::NEG_INFINITY;
+    let mut passed = false;
+    let mut tried = Vec::with_capacity(STEPS);
+    for _ in 0..STEPS {
+        let candidate = ratio * base;
+        tried.push(candidate);
+        match evaluate(candidate) {
+            Some((kl, gain)) if kl <= kl_bound => {
+                if gain > best_gain {
+                    base = candidate;
+                    best_gain = gain;
+                    passed = true;
+                }
+                high = ratio;
+            }
+            _ => low = ratio,
+        }
+        ratio = 0.5 * (low + high);
+    }
+    EtaSearch {
+        eta: base,
+        passed,
+        tried,
+    }
+}
+
+/// Step 5 by the COPOS rule ([`LineSearch::Copos`]): the eta search from the (floored)
+/// dual's eta, omega re-solved at the eta it found, and that step taken whatever its KL.
+fn copos_step(
+    input: &UpdateInput<'_, '_>,
+    config: &AlgorithmConfig,
+    p: &Proposal,
+    entropy_old: f64,
+) -> UpdateOutcome {
+    let theta = input.net.theta_range();
+    let (eta_dual, omega_dual) = p.multipliers.theta;
+    let search = eta_search(eta_dual, config.kl_bound, |eta| {
+        let params = at_eta(input.params, theta.clone(), &p.w, eta, omega_dual);
+        let e = input.evaluate(&params);
+        (e.finite && params.iter().all(|v| v.is_finite())).then_some((e.kl, e.surrogate))
+    });
+    copos_apply(input, config, p, entropy_old, &search)
+}
+
+/// The COPOS rule after its search: omega re-solved at the eta found, and the step taken
+/// at (eta, omega) whatever its KL; rejected only when it is not finite.
+fn copos_apply(
+    input: &UpdateInput<'_, '_>,
+    config: &AlgorithmConfig,
+    p: &Proposal,
+    entropy_old: f64,
+    search: &EtaSearch,
+) -> UpdateOutcome {
+    let theta = input.net.theta_range();
+    let (eta_dual, omega_dual) = p.multipliers.theta;
+    let dual = Dual::new(
+        &p.log_old,
+        &p.ftilde,
+        input.net.n_actions(),
+        entropy_old,
+        config.kl_bound,
+        config.entropy_loss_bound,
+    );
+    let refit = dual.solve_omega(search.eta, omega_dual);
+    let (eta, omega) = (search.eta, refit.omega);
+    let params = at_eta(input.params, theta, &p.w, eta, omega);
+    let e = input.evaluate(&params);
+    if !(e.finite && params.iter().all(|v| v.is_finite())) {
+        let mut rejected = UpdateOutcome::rejected(entropy_old, p.cg_residual, true);
+        (rejected.eta, rejected.omega) = (eta, omega);
+        return rejected;
+    }
+    UpdateOutcome {
+        params: Some(params),
+        kl: e.kl,
+        kl_dual: refit.kl,
+        entropy_new: e.entropy,
+        eta,
+        omega,
+        // As for `eta`: the candidate's eta is eta_dual / s.
+        step_scale: eta_dual / eta,
+        // Whether the search found a candidate inside the bound; the step is taken anyway.
+        line_search_ok: search.passed,
+        eta_floored: p.multipliers.floored,
+        cg_residual: p.cg_residual,
+        non_finite: false,
+    }
 }
 
 /// One COPS-CG step. `entropies_old` holds H(pi_old(.|x_i)); `warm` is the previous
@@ -170,6 +308,9 @@ pub fn step_with(
         return (UpdateOutcome::rejected(entropy_old, f64::NAN, true), warm);
     };
     let next_warm = (proposal.solution.eta, proposal.solution.omega);
+    if config.line_search == LineSearch::Copos {
+        return (copos_step(input, config, &proposal, entropy_old), next_warm);
+    }
     let (eta, omega) = proposal.multipliers.theta;
     let theta = input.net.theta_range();
     let surrogate_old = input.advantages.iter().sum::<f64>() / n as f64;
@@ -616,5 +757,143 @@ mod tests {
         assert!(outcome.eta_floored && outcome.line_search_ok, "{outcome:?}");
         assert!(outcome.step_scale > 0.0, "beta moved too: {outcome:?}");
         assert!(outcome.kl <= KL);
+    }
+
+    #[test]
+    fn the_copos_eta_search_bisects_a_known_kl_curve_from_a_moving_base() {
+        // KL(eta) = 0.04 / eta^2 passes epsilon = 0.01 from eta = 2 up; the surrogate falls
+        // as eta grows, so every passing candidate below the best so far becomes the base.
+        // The trace is the COPOS code's loop worked by hand from eta = 1.
+        let search = eta_search(1.0, 0.01, |eta| Some((0.04 / (eta * eta), -eta)));
+        let expected = [
+            10.0,
+            50.5,
+            25.75,
+            13.375,
+            7.1875,
+            2.942_382_812_5,
+            0.749_388_122_558_593_8,
+            0.976_963_043_212_890_6,
+            1.090_750_503_540_039,
+            1.147_644_233_703_613_2,
+        ];
+        assert_eq!(search.tried.len(), expected.len());
+        for (got, want) in search.tried.iter().zip(expected) {
+            assert!((got - want).abs() < 1e-12 * want, "{:?}", search.tried);
+        }
+        assert!(search.passed);
+        // The moving base stops the search above the curve's crossing at 2.
+        assert!((search.eta - 2.942_382_812_5).abs() < 1e-12, "{search:?}");
+        // Nothing passes: the starting eta comes back, and a non-finite candidate fails.
+        let none = eta_search(3.0, 0.01, |_| Some((1.0, 1.0)));
+        assert_eq!((none.eta, none.passed), (3.0, false));
+        // Every failure raises the bracket's lower end to 10 itself: r stays at 10.
+        assert!(none.tried.iter().all(|&eta| eta == 30.0), "{none:?}");
+        let nan = eta_search(3.0, 0.01, |_| None);
+        assert_eq!((nan.eta, nan.passed), (3.0, false));
+        // A passing candidate with a worse surrogate narrows the bracket but is not kept.
+        let flat = eta_search(1.0, 0.01, |eta| {
+            Some((0.0, if eta == 10.0 { 1.0 } else { 0.0 }))
+        });
+        assert_eq!((flat.eta, flat.passed), (10.0, true));
+        assert!((flat.tried[1] - 50.5).abs() < 1e-12, "{flat:?}");
+    }
+
+    fn copos(kl_bound: f64, kappa: f64) -> AlgorithmConfig {
+        AlgorithmConfig {
+            kl_bound,
+            entropy_loss_bound: kappa,
+            line_search: LineSearch::Copos,
+            eta_floor: EtaFloor::None,
+            ..AlgorithmConfig::default()
+        }
+    }
+
+    #[test]
+    fn the_copos_rule_steps_at_the_searched_eta_with_omega_resolved_there() {
+        let f = fixture();
+        let c = copos(0.01, 0.005);
+        let outcome = step_on(&f, &c);
+        assert!(outcome.line_search_ok, "{outcome:?}");
+        let params = outcome.params.clone().unwrap();
+        // The step is the closed form at the reported multipliers, and omega is the dual's
+        // optimum at that eta.
+        let (eta, omega) = (outcome.eta, outcome.omega);
+        with_input(&f, |input, h| {
+            let p = propose(input, &c, h, (1.0, 0.0), None).unwrap();
+            let want = at_eta(input.params, f.net.theta_range(), &p.w, eta, omega);
+            assert_eq!(params, want);
+            let dual = Dual::new(&p.log_old, &p.ftilde, f.net.n_actions(), h, 0.01, 0.005);
+            let at = dual.at(eta, omega);
+            // KKT in omega at fixed eta: dG/domega = 0 inside, >= 0 at omega = 0.
+            assert!(
+                (omega > 0.0 && at.grad[1].abs() < 1e-7) || (omega == 0.0 && at.grad[1] >= 0.0),
+                "omega {omega}, dG/domega {}",
+                at.grad[1]
+            );
+        });
+    }
+
+    #[test]
+    fn the_copos_rule_takes_its_step_even_when_no_candidate_passes() {
+        // The search is hard to defeat on real batches (10 eta stays inside the bound), so
+        // the step after a failed search is checked directly: at a twentieth of the dual's
+        // eta the step breaks the bound, and the code takes it anyway.
+        let f = fixture();
+        let c = copos(0.01, 0.005);
+        with_input(&f, |input, h| {
+            let p = propose(input, &c, h, (1.0, 0.0), None).unwrap();
+            let failed = EtaSearch {
+                eta: p.multipliers.theta.0 / 20.0,
+                passed: false,
+                tried: Vec::new(),
+            };
+            let outcome = copos_apply(input, &c, &p, h, &failed);
+            assert!(!outcome.line_search_ok, "{outcome:?}");
+            assert!(outcome.kl > c.kl_bound, "{outcome:?}");
+            let params = outcome.params.expect("the step is taken");
+            let want = at_eta(
+                input.params,
+                f.net.theta_range(),
+                &p.w,
+                failed.eta,
+                outcome.omega,
+            );
+            assert_eq!(params, want);
+            assert_eq!(outcome.eta, failed.eta);
+        });
+        // The default rule rejects a step that breaks the bound instead.
+        let beta = step_on(
+            &f,
+            &AlgorithmConfig {
+                line_search: LineSearch::Beta,
+                ..c
+            },
+        );
+        assert!(beta.params.is_none() || beta.kl <= 0.01, "{beta:?}");
+    }
+
+    #[test]
+    fn a_cold_dual_starts_from_the_copos_codes_point_and_a_warm_one_from_the_last_solution() {
+        let f = fixture();
+        let solve = |start: Option<DualStart>, warm: (f64, f64)| {
+            let c = AlgorithmConfig {
+                dual_start: start,
+                ..copos(0.01, 0.005)
+            };
+            with_input(&f, |input, h| {
+                propose(input, &c, h, warm, None)
+                    .unwrap()
+                    .solution
+                    .iterations
+            })
+        };
+        // From far away the warm solve takes longer; a cold one ignores the warm point.
+        let far = (1e4, 1e3);
+        assert_eq!(solve(Some(DualStart::Cold), far), solve(None, (1.0, 0.5)));
+        assert_ne!(
+            solve(Some(DualStart::Warm), far),
+            solve(Some(DualStart::Cold), far)
+        );
     }
 }

@@ -422,4 +422,42 @@ mod tests {
         let p = dual.at(fixed.eta, fixed.omega);
         assert!(p.grad[1].abs() < 1e-9 || fixed.omega == 0.0, "{p:?}");
     }
+
+    #[test]
+    fn at_a_uniform_policy_with_epsilon_equal_to_kappa_the_dual_sees_only_eta_plus_omega() {
+        // l = -ln A and H_old = ln A, so KL(q || pi_old) = H_old - H(q): with epsilon = kappa
+        // the two constraints are one, and G = (epsilon - ln A)(eta + omega) + tau lse(F / tau)
+        // is flat along eta - omega. How eta and omega split tau is then arbitrary (this
+        // solver's Newton steps pick it by rounding; the COPOS code's SLSQP stays near its
+        // start), while the update's beta step w_beta / eta depends on it wholly.
+        let (n, a) = (30, 4);
+        let (_, f, _) = problem(3, n, a, 0.5);
+        let l = vec![-(a as f64).ln(); n * a];
+        let h = (a as f64).ln();
+        let dual = Dual::new(&l, &f, a, h, 0.005, 0.005);
+        let tau = 1.5;
+        let values: Vec<f64> = [0.1, 0.5, 1.0, 1.4]
+            .iter()
+            .map(|&eta| dual.at(eta, tau - eta).value)
+            .collect();
+        for v in &values {
+            assert!(
+                (v - values[0]).abs() < 1e-12 * values[0].abs(),
+                "{values:?}"
+            );
+        }
+        let taus: Vec<f64> = [(1.0, 0.5), (3.0, 0.2), (0.1, 2.0)]
+            .iter()
+            .map(|&start| {
+                let sol = dual.solve(start);
+                let p = dual.at(sol.eta, sol.omega);
+                assert!((p.kl - 0.005).abs() < 1e-9, "{p:?}");
+                assert!((h - p.entropy - 0.005).abs() < 1e-9, "{p:?}");
+                sol.eta + sol.omega
+            })
+            .collect();
+        for t in &taus {
+            assert!((t - taus[0]).abs() < 1e-6 * taus[0], "{taus:?}");
+        }
+    }
 }

@@ -89,6 +89,7 @@ fn the_keys_an_algorithm_does_not_read_do_not_change_its_run() {
         "algorithm.entropy_loss_bound=0.5",
         "algorithm.line_search=\"eta\"",
         "algorithm.eta_floor=\"none\"",
+        "algorithm.dual_start=\"cold\"",
     ];
     for algo in Algo::ALL {
         let unread = algo.unread_keys();
@@ -102,9 +103,16 @@ fn the_keys_an_algorithm_does_not_read_do_not_change_its_run() {
         other_sets.extend(changed);
         let other = config("fvrs-5-5-full", algo, 3, 3, &other_sets);
         for key in unread {
+            // Optional keys are absent from the resolved table when not set.
             let (a, b) = (
-                toml::Table::try_from(&plain.algorithm).unwrap()[*key].clone(),
-                toml::Table::try_from(&other.algorithm).unwrap()[*key].clone(),
+                toml::Table::try_from(&plain.algorithm)
+                    .unwrap()
+                    .get(*key)
+                    .cloned(),
+                toml::Table::try_from(&other.algorithm)
+                    .unwrap()
+                    .get(*key)
+                    .cloned(),
             );
             assert_ne!(a, b, "{algo:?}: {key} was not changed");
         }

@@ -39,7 +39,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 20] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 21] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -120,6 +120,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 20] = [
         "trpo-baseline",
         include_str!("../../configs/experiments/trpo-baseline.toml"),
     ),
+    (
+        "penalty-scale",
+        include_str!("../../configs/experiments/penalty-scale.toml"),
+    ),
 ];
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
@@ -173,6 +177,19 @@ pub struct Variant {
     pub name: String,
     #[serde(default)]
     pub sets: Vec<String>,
+    /// The algorithms this variant runs; absent, all of the experiment's (a setting only
+    /// COPS reads need not cost a TRPO run that would only repeat another).
+    #[serde(default)]
+    pub algos: Option<Vec<String>>,
+}
+
+impl Variant {
+    /// Whether `algo` runs in this variant.
+    pub fn runs(&self, algo: &str) -> bool {
+        self.algos
+            .as_ref()
+            .is_none_or(|algos| algos.iter().any(|a| a == algo))
+    }
 }
 
 /// How a figure splits the runs into panels.
@@ -311,6 +328,16 @@ impl Experiment {
                 return fail(format!("algos: {e}"));
             }
         }
+        for v in &self.variants {
+            for algo in v.algos.iter().flatten() {
+                if !self.algos.contains(algo) {
+                    return fail(format!(
+                        "variants `{}`: algos: `{algo}` is not in the experiment's `algos`",
+                        v.name
+                    ));
+                }
+            }
+        }
         for metric in &self.metrics {
             if let Some(&it) = metric.at.iter().find(|&&it| it >= self.iterations) {
                 return fail(format!(
@@ -370,11 +397,13 @@ impl Experiment {
             return vec![Variant {
                 name: String::new(),
                 sets: Vec::new(),
+                algos: None,
             }];
         }
         let mut out = vec![Variant {
             name: String::new(),
             sets: Vec::new(),
+            algos: None,
         }];
         for (key, values) in &self.axes {
             let short = key.rsplit('.').next().unwrap_or(key);
@@ -391,7 +420,11 @@ impl Experiment {
                         );
                         let mut sets = v.sets.clone();
                         sets.push(format!("{key}={text}"));
-                        Variant { name, sets }
+                        Variant {
+                            name,
+                            sets,
+                            algos: None,
+                        }
                     })
                 })
                 .collect();
@@ -404,7 +437,7 @@ impl Experiment {
         let mut cells = Vec::new();
         for env in &self.envs {
             for algo in &self.algos {
-                for variant in self.variants() {
+                for variant in self.variants().into_iter().filter(|v| v.runs(algo)) {
                     for seed in 1..=seeds {
                         cells.push(Cell {
                             env: env.clone(),
@@ -432,7 +465,7 @@ impl Experiment {
     pub fn rows(&self) -> Vec<String> {
         let mut rows = Vec::new();
         for algo in &self.algos {
-            for v in self.variants() {
+            for v in self.variants().into_iter().filter(|v| v.runs(algo)) {
                 let cell = Cell {
                     env: String::new(),
                     algo: algo.clone(),
@@ -498,6 +531,34 @@ mod tests {
             Experiment::load("table-3.1").unwrap().cells(10).len(),
             6 * 4 * 10
         );
+    }
+
+    #[test]
+    fn a_variant_may_run_only_some_algorithms() {
+        let e = Experiment::load("penalty-scale").unwrap();
+        let cells = e.cells(5);
+        // Two variants run both algorithms, five COPS-CG only.
+        assert_eq!(cells.len(), 6 * (2 * 2 + 5) * 5);
+        assert!(
+            cells
+                .iter()
+                .all(|c| c.algo == "cops-cg" || c.variant == "-100" || c.variant == "-10")
+        );
+        assert_eq!(e.rows().len(), 7 + 2);
+        assert!(e.rows().contains(&"trpo/-10".to_string()));
+        assert!(!e.rows().contains(&"trpo/-10 copos 0.005".to_string()));
+        let dir = std::env::temp_dir().join(format!("cops-exp-alg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("bad.toml");
+        std::fs::write(&path, "title = \"x\"\nseeds = 2\niterations = 3\nenvs = [\"fvrs-5-5-full\"]\nalgos = [\"trpo\"]\n[[variants]]\nname = \"v\"\nalgos = [\"cops-cg\"]\n[[metrics]]\nname = \"policy/entropy\"\n").unwrap();
+        let err = Experiment::load(path.to_str().unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("`cops-cg`") && err.contains("variants `v`"),
+            "{err}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -209,3 +209,27 @@ fn finished_sweep_runs_are_not_ignored_by_git_and_their_work_folders_are() {
         }
     }
 }
+
+#[test]
+fn a_plain_cargo_build_in_the_root_builds_every_binary() {
+    // The README's Build command is `cargo build --release`: without default members it
+    // builds the root package alone, which holds no binary.
+    let manifest =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml")).unwrap();
+    let table: toml::Table = toml::from_str(&manifest).unwrap();
+    let workspace = table["workspace"].as_table().unwrap();
+    let list = |key: &str| -> Vec<String> {
+        workspace
+            .get(key)
+            .and_then(|v| v.as_array())
+            .map(|a| a.iter().map(|v| v.as_str().unwrap().to_string()).collect())
+            .unwrap_or_default()
+    };
+    let defaults = list("default-members");
+    for member in list("members") {
+        assert!(
+            defaults.contains(&member),
+            "{member} is not a default member"
+        );
+    }
+}

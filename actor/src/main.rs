@@ -198,9 +198,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             ..Default::default()
         };
         let report = actor::serve::serve(env, &run_id, a.actor_id, options)?;
-        eprintln!(
+        protocol::tell!(
             "actor {} of run {run_id}: {} slots, {} steps",
-            a.actor_id, report.slots, report.steps
+            a.actor_id,
+            report.slots,
+            report.steps
         );
         return Ok(());
     };
@@ -218,20 +220,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 options: &spec.options,
             };
             if json {
-                println!("{}", serde_json::to_string(&report)?);
+                protocol::say!("{}", serde_json::to_string(&report)?);
             } else {
-                println!("env           {}", report.env);
-                println!("input_dim     {}", report.input_dim);
-                println!("n_actions     {}", report.n_actions);
-                println!("discount      {}", report.discount);
-                println!("horizon       {}", horizon_text(report.horizon));
-                println!("reward_scale  {}", report.reward_scale);
+                protocol::say!("env           {}", report.env);
+                protocol::say!("input_dim     {}", report.input_dim);
+                protocol::say!("n_actions     {}", report.n_actions);
+                protocol::say!("discount      {}", report.discount);
+                protocol::say!("horizon       {}", horizon_text(report.horizon));
+                protocol::say!("reward_scale  {}", report.reward_scale);
                 let options = if report.options.is_empty() {
                     "defaults"
                 } else {
                     report.options
                 };
-                println!("options       {options}");
+                protocol::say!("options       {options}");
             }
         }
         Command::Rollout {
@@ -246,9 +248,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let episodes = usize::try_from(episodes)?;
             let r = RolloutReport::new(&env, policy, episodes, seed);
             if json {
-                println!("{}", serde_json::to_string(&r)?);
+                protocol::say!("{}", serde_json::to_string(&r)?);
             } else {
-                println!(
+                protocol::say!(
                     "env {}  policy {}  episodes {}  seed {}  horizon {}",
                     r.env,
                     r.policy.name(),
@@ -256,19 +258,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     r.seed,
                     horizon_text(r.horizon)
                 );
-                println!(
+                protocol::say!(
                     "return             {:.4} +- {:.4}",
-                    r.return_mean, r.return_stderr
+                    r.return_mean,
+                    r.return_stderr
                 );
-                println!(
+                protocol::say!(
                     "discounted return  {:.4} +- {:.4}",
-                    r.disc_return_mean, r.disc_return_stderr
+                    r.disc_return_mean,
+                    r.disc_return_stderr
                 );
-                println!(
+                protocol::say!(
                     "episode length     {:.4} +- {:.4}",
-                    r.length_mean, r.length_stderr
+                    r.length_mean,
+                    r.length_stderr
                 );
-                println!("terminated         {:.4}", r.terminated_frac);
+                protocol::say!("terminated         {:.4}", r.terminated_frac);
             }
         }
     }
@@ -295,14 +300,14 @@ fn main() -> ExitCode {
         Err(e) => {
             // clap's own message, on one line: the first line names the flag at fault.
             let text = e.render().to_string();
-            eprintln!("{}", text.lines().next().unwrap_or("error: bad arguments"));
+            protocol::tell!("{}", protocol::cli::one_line_error(&text));
             return ExitCode::from(2);
         }
     };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            protocol::tell!("error: {e}");
             if e.is::<UsageError>() {
                 ExitCode::from(2)
             } else {

@@ -20,15 +20,6 @@ use learner::Algo;
 use learner::metrics::ProgressLine;
 use serde::{Deserialize, Serialize};
 
-/// `println!` that ignores a closed stdout (a pipe whose reader went away must not kill
-/// the process mid-run).
-macro_rules! say {
-    ($($arg:tt)*) => {{
-        use std::io::Write;
-        let _ = writeln!(std::io::stdout(), $($arg)*);
-    }};
-}
-
 #[derive(Parser)]
 #[command(
     name = "launcher",
@@ -261,7 +252,7 @@ impl launcher::sweep::SweepProgress for SweepLog {
             .max(1);
         let left = self.started.elapsed().as_secs_f64() / so_far as f64
             * total.saturating_sub(so_far) as f64;
-        say!(
+        protocol::say!(
             "run {done} of {runs} done: {name} in {}; about {} left",
             duration(seconds),
             duration(left)
@@ -277,7 +268,7 @@ fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> anyhow
     } else {
         format!(", {} to copy from identical finished runs", s.to_copy.len())
     };
-    say!(
+    protocol::say!(
         "{}: {picked} runs in {}: {} finished, {} under way, {} to run{copy}",
         e.title,
         options.results.display(),
@@ -286,7 +277,7 @@ fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> anyhow
         s.to_run.len()
     );
     for (cell, rows) in &s.under_way {
-        say!(
+        protocol::say!(
             "under way: {} ({rows} of {} iterations)",
             cell.dir_name(),
             options.iterations
@@ -294,7 +285,7 @@ fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> anyhow
     }
     for (what, cells) in [("to run", &s.to_run), ("to copy", &s.to_copy)] {
         for line in launcher::sweep::group_cells(cells) {
-            say!("{what}: {line}");
+            protocol::say!("{what}: {line}");
         }
     }
     let left = s.estimate(options.iterations);
@@ -309,7 +300,7 @@ fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> anyhow
         .filter(|(n, _)| *n > 0)
         .map(|(n, what)| format!("{n} {what}"))
         .collect();
-        say!(
+        protocol::say!(
             "time left: about {} of run time, {} with {} jobs ({judged} runs judged by the wall times of finished runs: {}){}",
             duration(left.run_seconds),
             duration(left.run_seconds / options.jobs as f64),
@@ -369,7 +360,7 @@ impl Reporter {
                 ));
                 bar.set_position(p.iteration + 1);
             }
-            None => say!("{}", p.text()),
+            None => protocol::say!("{}", p.text()),
         }
     }
 
@@ -392,7 +383,7 @@ fn lock_run_dir(dir: &Path) -> anyhow::Result<std::fs::File> {
     // SAFETY: flock(2) on a descriptor we own.
     let free = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0;
     if !free {
-        eprintln!("waiting for the process still using {}", dir.display());
+        protocol::tell!("waiting for the process still using {}", dir.display());
         // SAFETY: as above, blocking.
         if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) } != 0 {
             anyhow::bail!("cannot lock {}", dir.join(".lock").display());
@@ -441,7 +432,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             if status {
                 return sweep_status(&e, &options, picked);
             }
-            say!(
+            protocol::say!(
                 "{}: {} runs{} ({} seeds, {} iterations), {} at a time; results in {}",
                 e.title,
                 cells.len(),
@@ -466,7 +457,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                     e
                 }
             })?;
-            say!(
+            protocol::say!(
                 "{} runs done now, {} were done before{}; {:.1} s",
                 report.ran,
                 report.skipped,
@@ -477,9 +468,9 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                 },
                 started.elapsed().as_secs_f64()
             );
-            say!("table: {}", report.table.display());
+            protocol::say!("table: {}", report.table.display());
             for f in &report.figures {
-                say!("figure: {}", f.display());
+                protocol::say!("figure: {}", f.display());
             }
             Ok(())
         }
@@ -531,7 +522,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                     Default::default(),
                 )
                 .map_err(anyhow::Error::msg)?;
-                say!("figure: {}", path.display());
+                protocol::say!("figure: {}", path.display());
             }
             Ok(())
         }
@@ -555,7 +546,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                 }
             );
             launcher::trace::draw(&t, &title, &path).map_err(anyhow::Error::msg)?;
-            say!("{title}: {}", path.display());
+            protocol::say!("{title}: {}", path.display());
             Ok(())
         }
         Tool::Eval {
@@ -570,7 +561,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                 actor::rollout::ActionChoice::Sample
             };
             let r = launcher::eval::evaluate(&run, episodes.max(1), seed, choice)?;
-            say!(
+            protocol::say!(
                 "{} after {} iterations ({}), {} episodes{}: return {:.4} +- {:.4}, discounted {:.4} +- {:.4}, length {:.1}",
                 r.env,
                 r.iteration,
@@ -660,7 +651,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     // writing its last checkpoint (a sweep killed and restarted at once) would interleave.
     let _lock = lock_run_dir(&dir)?;
     let resume_hint = format!("resume with: launcher --resume {}", dir.display());
-    say!(
+    protocol::say!(
         "run {}  env {}  algo {}  seed {}  iterations {}{}",
         dir.display(),
         config.env.id,
@@ -684,7 +675,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             .run_id
             .clone()
             .unwrap_or_else(launcher::processes::new_run_id);
-        say!(
+        protocol::say!(
             "run id {run_id}: learner and {} actor processes",
             launch.actors.max(1)
         );
@@ -698,7 +689,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         let report = run_processes(&dir, &options, &STOP, |p| reporter.report(p))?;
         reporter.finish();
         if STOP.load(Ordering::Relaxed) {
-            say!("{resume_hint}");
+            protocol::say!("{resume_hint}");
             return Err(Stopped.into());
         }
         if !report.learner.success() {
@@ -714,7 +705,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 report.learner,
             );
         }
-        say!(
+        protocol::say!(
             "metrics in {} (actor processes {:?}, restarts {})",
             dir.join("metrics.csv").display(),
             report.actor_pids,
@@ -731,9 +722,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         reporter.report(&ProgressLine::new(m, d, iterations))
     })?;
     reporter.finish();
-    say!("metrics in {}", dir.join("metrics.csv").display());
+    protocol::say!("metrics in {}", dir.join("metrics.csv").display());
     if STOP.load(Ordering::Relaxed) {
-        say!("{resume_hint}");
+        protocol::say!("{resume_hint}");
         return Err(Stopped.into());
     }
     Ok(())
@@ -766,14 +757,14 @@ fn main() -> ExitCode {
         Err(e) => {
             // clap's own message, on one line: the first line names the flag at fault.
             let text = e.render().to_string();
-            eprintln!("{}", text.lines().next().unwrap_or("error: bad arguments"));
+            protocol::tell!("{}", protocol::cli::one_line_error(&text));
             return ExitCode::from(2);
         }
     };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            protocol::tell!("error: {e}");
             if e.is::<Stopped>() {
                 ExitCode::from(130)
             } else if e.is::<ConfigError>() {

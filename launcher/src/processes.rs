@@ -189,14 +189,15 @@ pub fn run_processes(
                 } else if a.restarts < MAX_RESTARTS_PER_ACTOR {
                     a.restarts += 1;
                     restarts += 1;
-                    eprintln!(
+                    protocol::tell!(
                         "actor {} exited ({status}); restart {} of {MAX_RESTARTS_PER_ACTOR}",
-                        a.id, a.restarts
+                        a.id,
+                        a.restarts
                     );
                     a.child = spawn_actor(&actor_bin, run_id, a.id, &config, dir)?;
                     pids.push(a.child.id());
                 } else {
-                    eprintln!("actor {} exited ({status}) and has no restarts left", a.id);
+                    protocol::tell!("actor {} exited ({status}) and has no restarts left", a.id);
                     a.finished = true;
                 }
             }

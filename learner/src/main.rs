@@ -27,15 +27,6 @@ use protocol::transport::iceoryx::{IceoryxLearner, Limits, remove_run_files};
 use protocol::{NetworkConfig, spec_hash};
 use serde::Deserialize;
 
-/// `println!` that ignores a closed stdout (a pipe whose reader went away must not kill
-/// the process mid-run).
-macro_rules! say {
-    ($($arg:tt)*) => {{
-        use std::io::Write;
-        let _ = writeln!(std::io::stdout(), $($arg)*);
-    }};
-}
-
 #[derive(Parser)]
 #[command(
     name = "learner",
@@ -199,7 +190,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         },
         hash,
     )?;
-    say!(
+    protocol::say!(
         "learner of run {}: env {} (from actor {first}), {} parameters, {} iterations",
         cli.run_id,
         spec.id,
@@ -212,11 +203,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Session::start(learner, queue, &dir, &config.checkpoint, cli.resume)?;
     match start {
         Start::Fresh => {}
-        Start::Resumed { path, iteration } => say!(
+        Start::Resumed { path, iteration } => protocol::say!(
             "resumed from {} ({iteration} iterations done)",
             path.display()
         ),
-        Start::NoCheckpoint => say!("no checkpoint to resume from: starting at iteration 0"),
+        Start::NoCheckpoint => {
+            protocol::say!("no checkpoint to resume from: starting at iteration 0")
+        }
     }
     while session.learner().iteration() < config.run.iterations {
         let (row, d) = match session.iteration(&mut transport, Duration::from_millis(500), &STOP) {
@@ -226,11 +219,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         };
         let line = ProgressLine::new(&row, &d, config.run.iterations);
         match cli.progress {
-            Progress::Json => say!(
+            Progress::Json => protocol::say!(
                 "{}",
                 serde_json::to_string(&line).expect("a progress line serialises")
             ),
-            Progress::Text => say!("{}", line.text()),
+            Progress::Text => protocol::say!("{}", line.text()),
         }
         if STOP.load(Ordering::Relaxed) {
             break;
@@ -238,7 +231,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
     // The final checkpoint: at the end, and on Ctrl-C the last completed iteration.
     if let Some(path) = session.save()? {
-        say!("checkpoint {}", path.display());
+        protocol::say!("checkpoint {}", path.display());
     }
     let stopped = STOP.load(Ordering::Relaxed);
     let (_, mut queue) = session.into_parts();
@@ -274,7 +267,7 @@ fn main() -> ExitCode {
         }
         Err(e) => {
             let text = e.render().to_string();
-            eprintln!("{}", text.lines().next().unwrap_or("error: bad arguments"));
+            protocol::tell!("{}", protocol::cli::one_line_error(&text));
             return ExitCode::from(2);
         }
     };
@@ -282,7 +275,7 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            protocol::tell!("error: {e}");
             if e.is::<Stopped>() {
                 ExitCode::from(130)
             } else if matches!(

@@ -16,6 +16,7 @@
 //! policy networks) live here too, for the same reason: both sides must read them alike.
 
 pub mod batch;
+pub mod cli;
 pub mod draw;
 pub mod network;
 pub mod seeding;

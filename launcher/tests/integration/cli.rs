@@ -119,6 +119,24 @@ fn bad_input_is_a_one_line_error_with_exit_code_2() {
         "--seed",
     );
     assert_usage_error(&launcher(&["--resume", "/nonexistent"]), "/nonexistent");
+    // A missing argument is named on the one line (clap puts it on the next).
+    assert_usage_error(&launcher(&["eval"]), "<RUN_DIR>");
+    assert_usage_error(&launcher(&["reproduce"]), "<EXPERIMENT>");
+}
+
+#[test]
+fn a_closed_stderr_does_not_turn_an_error_into_a_panic() {
+    use std::process::Stdio;
+    // `launcher ... 2>&1 | head -0`: the reader is gone before the error is written.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_launcher"))
+        .args(["--env", "pacman"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stderr.take());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(2), "{status:?}: 101 is a panic");
 }
 
 #[test]

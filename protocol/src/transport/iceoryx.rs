@@ -534,17 +534,28 @@ impl ReceivedBatch for IceoryxBatch {
 /// history delivers it to a subscriber that joined later only when it looks (pitfall P3).
 const TEND_INTERVAL: Duration = Duration::from_millis(100);
 
+/// The shortest wait handed to iceoryx2. Its listener turns a timeout into a socket
+/// timeout of whole microseconds, and a zero socket timeout means "no timeout" to Linux: a
+/// wait of under 1 us would block until the next event, deaf to SIGINT and SIGTERM (the
+/// signal handler restarts the call).
+const MIN_WAIT: Duration = Duration::from_millis(1);
+
+/// How long one wait towards `deadline` lasts from `now`: at most one [`TEND_INTERVAL`],
+/// at least [`MIN_WAIT`]; `None` once the deadline has passed.
+fn wait_slice(deadline: Instant, now: Instant) -> Option<Duration> {
+    (now < deadline).then(|| (deadline - now).clamp(MIN_WAIT, TEND_INTERVAL))
+}
+
 /// Waits on `listener` until `deadline` (at most one [`TEND_INTERVAL`]), draining what
 /// arrived; false once the deadline has passed.
 fn wait_until(
     listener: &Listener<ipc::Service>,
     deadline: Instant,
 ) -> Result<bool, TransportError> {
-    let now = Instant::now();
-    if now >= deadline {
+    let Some(timeout) = wait_slice(deadline, Instant::now()) else {
         return Ok(false);
-    }
-    match listener.timed_wait(|_| {}, (deadline - now).min(TEND_INTERVAL)) {
+    };
+    match listener.timed_wait(|_| {}, timeout) {
         // A signal (Ctrl-C, SIGTERM) cut the wait short: the caller looks at its stop flag.
         Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(true),
         Err(e) => Err(fail("wait")(&e)),
@@ -1168,6 +1179,56 @@ mod tests {
         fn drop(&mut self) {
             remove_run_files(&self.0);
         }
+    }
+
+    #[test]
+    fn no_wait_is_shorter_than_iceoryx2_can_time() {
+        let now = Instant::now();
+        // 400 ns left: iceoryx2 would set a socket timeout of 0 us, which blocks for ever.
+        for left in [
+            Duration::from_nanos(1),
+            Duration::from_nanos(400),
+            Duration::from_micros(999),
+        ] {
+            assert_eq!(wait_slice(now + left, now), Some(MIN_WAIT), "{left:?}");
+        }
+        assert_eq!(
+            wait_slice(now + Duration::from_millis(30), now),
+            Some(Duration::from_millis(30))
+        );
+        assert_eq!(
+            wait_slice(now + Duration::from_secs(9), now),
+            Some(TEND_INTERVAL)
+        );
+        assert_eq!(wait_slice(now, now), None);
+        assert_eq!(wait_slice(now, now + Duration::from_nanos(1)), None);
+    }
+
+    #[test]
+    fn a_wait_with_a_microsecond_left_returns_instead_of_blocking() {
+        // Before MIN_WAIT this blocked until some peer happened to notify.
+        let run = unique_run();
+        let _cleanup = Cleanup(run.clone());
+        let (done_tx, done_rx) = std::sync::mpsc::channel();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let waiter_run = run.clone();
+        let waiter = std::thread::spawn(move || {
+            let learner = IceoryxLearner::new(&waiter_run, Limits::default(), 0).unwrap();
+            ready_tx.send(()).unwrap();
+            for _ in 0..200 {
+                // The deadline is almost always still ahead when the wait starts.
+                let deadline = Instant::now() + Duration::from_nanos(900);
+                wait_until(&learner.wake_me, deadline).unwrap();
+            }
+            done_tx.send(()).unwrap();
+        });
+        ready_rx.recv().unwrap();
+        // A generous bound for 200 waits of 1 ms: a hang, not a slow machine, fails it.
+        if done_rx.recv_timeout(Duration::from_secs(60)).is_err() {
+            // The blocked thread is left behind: the process ends with the test binary.
+            panic!("a wait of under 1 us blocked");
+        }
+        waiter.join().unwrap();
     }
 
     #[test]

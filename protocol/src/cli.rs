@@ -1,0 +1,59 @@
+//! What the three binaries share about talking to a terminal: output that survives a closed
+//! pipe, and usage errors on one line.
+
+/// `println!` that ignores a closed stdout: a pipe whose reader went away (`| head -1`) must
+/// not kill a process mid-run with a panic.
+#[macro_export]
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
+/// `eprintln!` that ignores a closed stderr, for the same reason as [`say!`].
+#[macro_export]
+macro_rules! tell {
+    ($($arg:tt)*) => {{
+        use std::io::Write;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
+
+/// A command-line parser's rendered error (clap's: an `error:` line, sometimes followed by
+/// the missing arguments, a usage line and a hint) as one line that keeps what was wrong:
+/// the usage and hint lines go, the rest is joined.
+pub fn one_line_error(rendered: &str) -> String {
+    let parts: Vec<&str> = rendered
+        .lines()
+        .map(str::trim)
+        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .filter(|l| !l.is_empty())
+        .collect();
+    if parts.is_empty() {
+        return "error: bad arguments".to_string();
+    }
+    parts.join(" ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_argument_error_keeps_the_arguments_on_one_line() {
+        let clap = "error: the following required arguments were not provided:\n  --env <ID>\n  \
+                    --episodes <EPISODES>\n\nUsage: actor rollout --env <ID> --episodes <EPISODES>\n\n\
+                    For more information, try '--help'.\n";
+        assert_eq!(
+            one_line_error(clap),
+            "error: the following required arguments were not provided: --env <ID> --episodes <EPISODES>"
+        );
+        let tip = "error: unexpected argument '--foo' found\n\n  tip: to pass '--foo' as a value, use '-- --foo'\n\nUsage: learner [OPTIONS]\n";
+        assert_eq!(
+            one_line_error(tip),
+            "error: unexpected argument '--foo' found tip: to pass '--foo' as a value, use '-- --foo'"
+        );
+        assert_eq!(one_line_error(""), "error: bad arguments");
+    }
+}

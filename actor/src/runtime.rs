@@ -99,7 +99,9 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
                     )));
                 }
             };
-            sampler.set_weights(&weights);
+            sampler
+                .set_weights(&weights)
+                .map_err(|e| TransportError::Other(e.to_string()))?;
         }
         sampler.sample(&item, actor_id);
         let shape = sampler.shape();

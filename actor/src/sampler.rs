@@ -72,6 +72,21 @@ pub fn sample_action(probs: &[f64], rng: &mut impl Draw) -> usize {
     probs.iter().rposition(|&p| p > 0.0).unwrap_or(0)
 }
 
+/// Why a weights message was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WeightsError {
+    #[error(
+        "weights message: {got} values, expected {n_params} parameters x {candidates} candidates"
+    )]
+    Length {
+        got: usize,
+        n_params: usize,
+        candidates: usize,
+    },
+    #[error("weights message: value {index} is not finite")]
+    NotFinite { index: usize },
+}
+
 impl<E: Env + Clone> SlotSampler<E> {
     /// `network` must take the env's input size and actions.
     pub fn new(env: E, network: Network) -> Self {
@@ -103,14 +118,26 @@ impl<E: Env + Clone> SlotSampler<E> {
     }
 
     /// Adopts a weights message (f32 on the wire, evaluated in f64): one parameter vector,
-    /// or a whole population of them.
-    pub fn set_weights(&mut self, weights: &Weights) {
-        let n = self.network.n_params() * weights.n_candidates.max(1) as usize;
-        assert_eq!(weights.params.len(), n, "weights length");
+    /// or a whole population of them. A message of the wrong length or with a value that
+    /// is not finite is refused, and the weights held stay as they were.
+    pub fn set_weights(&mut self, weights: &Weights) -> Result<(), WeightsError> {
+        let candidates = weights.n_candidates.max(1) as usize;
+        let expected = self.network.n_params().checked_mul(candidates);
+        if expected != Some(weights.params.len()) {
+            return Err(WeightsError::Length {
+                got: weights.params.len(),
+                n_params: self.network.n_params(),
+                candidates,
+            });
+        }
+        if let Some(i) = weights.params.iter().position(|w| !w.is_finite()) {
+            return Err(WeightsError::NotFinite { index: i });
+        }
         self.params.clear();
         self.params
             .extend(weights.params.iter().map(|&w| f64::from(w)));
         self.policy_version = Some(weights.policy_version);
+        Ok(())
     }
 
     /// Candidates in the weights adopted last.
@@ -293,6 +320,37 @@ mod tests {
     use protocol::transport::in_process::InProcessLearner;
     use protocol::{NetworkConfig, SlotBatch};
 
+    #[test]
+    fn a_malformed_weights_message_is_refused_and_the_old_weights_stay() {
+        let env = make_env(&EnvConfig::new("fvrs-5-5-full")).unwrap();
+        let spec = env.spec().clone();
+        let net = Network::new(&NetworkConfig::default(), spec.input_dim, spec.n_actions).unwrap();
+        let n = net.n_params();
+        let mut sampler = SlotSampler::new(env, net);
+        let weights = |params: Vec<f32>, n_candidates| Weights {
+            policy_version: 7,
+            iteration: 1,
+            n_candidates,
+            params: params.into(),
+        };
+        sampler.set_weights(&weights(vec![0.1; n], 1)).unwrap();
+        let short = sampler.set_weights(&weights(vec![0.1; n - 1], 1));
+        assert!(
+            matches!(short, Err(WeightsError::Length { .. })),
+            "{short:?}"
+        );
+        let candidates = sampler.set_weights(&weights(vec![0.1; n], 3));
+        assert!(candidates.unwrap_err().to_string().contains("3 candidates"));
+        let mut nan = vec![0.1; n];
+        nan[5] = f32::NAN;
+        assert_eq!(
+            sampler.set_weights(&weights(nan, 1)),
+            Err(WeightsError::NotFinite { index: 5 })
+        );
+        assert_eq!(sampler.policy_version(), Some(7));
+        assert_eq!(sampler.candidates_held(), 1);
+    }
+
     fn sampled(id: &str, item: WorkItem, weights_seed: u64) -> SlotBatch {
         let env = make_env(&EnvConfig::new(id)).unwrap();
         let spec = env.spec().clone();
@@ -303,12 +361,14 @@ mod tests {
             .map(|&p| p as f32)
             .collect();
         let mut sampler = SlotSampler::new(env, net);
-        sampler.set_weights(&Weights {
-            policy_version: 3,
-            iteration: item.iteration,
-            n_candidates: 1,
-            params: params.into(),
-        });
+        sampler
+            .set_weights(&Weights {
+                policy_version: 3,
+                iteration: item.iteration,
+                n_candidates: 1,
+                params: params.into(),
+            })
+            .unwrap();
         sampler.sample(&item, 9);
         let learner = InProcessLearner::new();
         let mut actor = learner.connect(9);
@@ -439,12 +499,14 @@ mod tests_support {
             .map(|&p| (p * scale) as f32)
             .collect();
         let mut sampler = SlotSampler::new(env, net);
-        sampler.set_weights(&Weights {
-            policy_version: 1,
-            iteration: 1,
-            n_candidates: 1,
-            params: params.into(),
-        });
+        sampler
+            .set_weights(&Weights {
+                policy_version: 1,
+                iteration: 1,
+                n_candidates: 1,
+                params: params.into(),
+            })
+            .unwrap();
         let item = WorkItem {
             iteration: 1,
             policy_version: 1,

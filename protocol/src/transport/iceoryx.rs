@@ -1035,11 +1035,21 @@ impl IceoryxActor {
                     h.protocol_version, h.spec_hash, PROTOCOL_VERSION, self.spec_hash
                 )));
             }
+            let payload = sample.payload();
+            let expected = h.n_params.checked_mul(u64::from(h.n_candidates.max(1)));
+            if expected != Some(payload.len() as u64) {
+                return Err(TransportError::Other(format!(
+                    "weights message: header says {} parameters x {} candidates, payload holds {} values",
+                    h.n_params,
+                    h.n_candidates,
+                    payload.len()
+                )));
+            }
             self.latest = Some(Weights {
                 policy_version: h.policy_version,
                 iteration: h.iteration,
                 n_candidates: h.n_candidates,
-                params: sample.payload().into(),
+                params: payload.into(),
             });
         }
         Ok(())
@@ -1229,6 +1239,31 @@ mod tests {
             panic!("a wait of under 1 us blocked");
         }
         waiter.join().unwrap();
+    }
+
+    #[test]
+    fn a_weights_message_whose_header_disagrees_with_its_payload_is_refused() {
+        let run = unique_run();
+        let _cleanup = Cleanup(run.clone());
+        let mut learner = IceoryxLearner::new(&run, Limits::default(), 0).unwrap();
+        let mut actor = IceoryxActor::new(&run, 1, Limits::default(), 0).unwrap();
+        // 10 values cannot be 3 candidates: the header says 3 parameters each.
+        learner
+            .publish_weights(Weights {
+                policy_version: 1,
+                iteration: 0,
+                n_candidates: 3,
+                params: vec![0.5f32; 10].into(),
+            })
+            .unwrap();
+        let err = actor
+            .weights(1, Duration::from_secs(5))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("3 parameters x 3 candidates") && err.contains("10 values"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -188,7 +188,15 @@ pub fn train_in_process_until(
     } = run;
     let queue = queue.with_max_rejected(config.actors.max_rejected);
     let (mut session, start) = Session::start(learner, queue, dir, &config.checkpoint, resume)?;
-    if let Start::Resumed { path, iteration } = &start {
+    if let Start::Resumed {
+        path,
+        iteration,
+        skipped,
+    } = &start
+    {
+        for damaged in skipped {
+            tracing::warn!("passed over a damaged checkpoint: {damaged}");
+        }
         tracing::info!(
             "resumed from {} ({iteration} iterations done)",
             path.display()

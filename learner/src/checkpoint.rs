@@ -89,6 +89,8 @@ pub struct Checkpoint {
     pub shell: ShellState,
     pub seed: u64,
     pub spec_hash: u64,
+    /// Newer checkpoints that could not be read and were passed over (one line each).
+    pub skipped: Vec<String>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -99,9 +101,16 @@ pub struct CheckpointError {
 }
 
 fn err(path: &Path, why: impl std::fmt::Display) -> CheckpointError {
+    // On one line: a TOML parser's message spans several.
+    let text = why.to_string();
+    let lines: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
     CheckpointError {
         path: path.to_path_buf(),
-        why: why.to_string(),
+        why: lines.join("; "),
     }
 }
 
@@ -347,10 +356,26 @@ impl CheckpointDir {
         Ok(())
     }
 
-    /// The newest checkpoint, if any.
+    /// The newest checkpoint that reads, if any: a damaged newer one (a crash mid-write
+    /// leaves none, but a disk or a hand can) is passed over and named in
+    /// [`Checkpoint::skipped`]. When none reads, the newest one's error.
     pub fn latest(&self) -> Result<Option<Checkpoint>, CheckpointError> {
         let all = self.iterations().map_err(|e| err(&self.dir, e))?;
-        all.last().map(|&k| self.read(k)).transpose()
+        let mut skipped = Vec::new();
+        let mut newest_error = None;
+        for &k in all.iter().rev() {
+            match self.read(k) {
+                Ok(mut checkpoint) => {
+                    checkpoint.skipped = skipped;
+                    return Ok(Some(checkpoint));
+                }
+                Err(e) => {
+                    skipped.push(e.to_string());
+                    newest_error.get_or_insert(e);
+                }
+            }
+        }
+        newest_error.map_or(Ok(None), Err)
     }
 
     /// Reads the checkpoint after iteration `k`.
@@ -528,6 +553,7 @@ impl CheckpointDir {
             shell: sidecar.shell,
             seed: sidecar.seed,
             spec_hash,
+            skipped: Vec::new(),
         })
     }
 }
@@ -865,6 +891,13 @@ mod tests {
         std::fs::remove_dir_all(dir).unwrap();
     }
 
+    #[derive(Debug)]
+    enum Damage {
+        Truncate,
+        Random,
+        Sidecar(String),
+    }
+
     #[test]
     fn a_damaged_or_foreign_checkpoint_is_refused_with_its_path() {
         let dir = tempdir("damaged");
@@ -877,6 +910,40 @@ mod tests {
         assert!(e.to_string().contains("iter-000000.safetensors"), "{e}");
         std::fs::write(&path, bytes).unwrap();
         assert!(checkpoints.latest().unwrap().is_some());
+        // A damaged newest checkpoint is passed over for the newest sound one, and named.
+        let mut l2 = learner(BaselineKind::None);
+        let mut state = l2.state();
+        state.iteration = 5;
+        l2.restore(state).unwrap();
+        let newest = checkpoints.write(&l2, &ShellState::default(), 1).unwrap();
+        let sidecar = newest.with_extension("state.toml");
+        for damage in [
+            Damage::Truncate,
+            Damage::Random,
+            Damage::Sidecar("iteration = [\n".into()),
+        ] {
+            let (tensors, toml_text) = (
+                std::fs::read(&newest).unwrap(),
+                std::fs::read(&sidecar).unwrap(),
+            );
+            match &damage {
+                Damage::Truncate => std::fs::write(&newest, &tensors[..tensors.len() / 3]).unwrap(),
+                Damage::Random => std::fs::write(&newest, vec![0x5a; tensors.len()]).unwrap(),
+                Damage::Sidecar(text) => std::fs::write(&sidecar, text).unwrap(),
+            }
+            let back = checkpoints.latest().unwrap().unwrap();
+            assert_eq!(back.path, path, "{damage:?}");
+            assert_eq!(back.skipped.len(), 1, "{damage:?}");
+            assert!(
+                back.skipped[0].contains("iter-000005"),
+                "{:?}",
+                back.skipped
+            );
+            assert!(!back.skipped[0].contains('\n'), "{:?}", back.skipped);
+            std::fs::write(&newest, tensors).unwrap();
+            std::fs::write(&sidecar, toml_text).unwrap();
+        }
+        assert!(checkpoints.latest().unwrap().unwrap().skipped.is_empty());
         // A state that does not fit the network is refused by the learner.
         let mut other = learner(BaselineKind::None);
         let mut state = other.state();

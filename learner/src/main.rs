@@ -203,10 +203,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Session::start(learner, queue, &dir, &config.checkpoint, cli.resume)?;
     match start {
         Start::Fresh => {}
-        Start::Resumed { path, iteration } => protocol::say!(
-            "resumed from {} ({iteration} iterations done)",
-            path.display()
-        ),
+        Start::Resumed {
+            path,
+            iteration,
+            skipped,
+        } => {
+            for damaged in skipped {
+                protocol::say!("passed over a damaged checkpoint: {damaged}");
+            }
+            protocol::say!(
+                "resumed from {} ({iteration} iterations done)",
+                path.display()
+            )
+        }
         Start::NoCheckpoint => {
             protocol::say!("no checkpoint to resume from: starting at iteration 0")
         }

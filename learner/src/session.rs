@@ -48,6 +48,8 @@ pub enum Start {
     Resumed {
         path: PathBuf,
         iteration: u64,
+        /// Newer checkpoints that could not be read (one line each).
+        skipped: Vec<String>,
     },
     /// `--resume` found no checkpoint: the run starts again from iteration 0.
     NoCheckpoint,
@@ -139,6 +141,7 @@ impl Session {
                     start = Start::Resumed {
                         path: saved.path.clone(),
                         iteration: saved.learner.iteration,
+                        skipped: saved.skipped.clone(),
                     };
                 }
                 None => start = Start::NoCheckpoint,

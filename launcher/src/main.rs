@@ -744,6 +744,8 @@ fn main() -> ExitCode {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
         )
         .with_writer(std::io::stderr)
+        // Colour codes only for a terminal: a log file gets plain text.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     // Children in the same terminal get the signal too; the launcher outlives them to clean up.
     let _ = ctrlc::set_handler(|| STOP.store(true, Ordering::Relaxed));

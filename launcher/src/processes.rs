@@ -56,6 +56,23 @@ pub struct ProcessReport {
     pub actor_pids: Vec<u32>,
 }
 
+/// Opens a process's log for appending (a restart or a resume must not wipe the evidence of
+/// what came before) and marks where this start begins.
+fn open_log(path: &Path, what: &str) -> anyhow::Result<File> {
+    use std::io::Write;
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    writeln!(
+        log,
+        "--- {what} started {} ---",
+        chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ")
+    )?;
+    Ok(log)
+}
+
 fn spawn_actor(
     cmd: &Path,
     run_id: &str,
@@ -63,7 +80,7 @@ fn spawn_actor(
     config: &Path,
     dir: &Path,
 ) -> anyhow::Result<Child> {
-    let log = File::create(dir.join(format!("actor-{id}.log")))?;
+    let log = open_log(&dir.join(format!("actor-{id}.log")), &format!("actor {id}"))?;
     Ok(Command::new(cmd)
         .args(["--run-id", run_id, "--actor-id", &id.to_string()])
         .arg("--config")
@@ -120,7 +137,12 @@ pub fn run_processes(
         })
         .collect::<anyhow::Result<_>>()?;
     let mut pids: Vec<u32> = team.iter().map(|a| a.child.id()).collect();
-    let learner_log = File::create(dir.join("learner.log"))?;
+    let what = if options.resume {
+        "learner (resume)"
+    } else {
+        "learner"
+    };
+    let learner_log = open_log(&dir.join("learner.log"), what)?;
     let mut command = Command::new(&learner_bin);
     command
         .args(["--run-id", run_id])

@@ -260,6 +260,18 @@ fn an_actor_killed_mid_run_is_restarted_and_the_metrics_match_an_undisturbed_run
             .collect()
     };
     assert_eq!(deterministic(&calm), deterministic(&hit));
+    // The restart appended to actor 0's log: both starts are there.
+    let log = std::fs::read_to_string(hit.join("actor-0.log")).unwrap();
+    assert_eq!(log.matches("--- actor 0 started").count(), 2, "{log}");
+    let learner_log = std::fs::read_to_string(hit.join("learner.log")).unwrap();
+    assert!(
+        learner_log.starts_with("--- learner started"),
+        "{learner_log}"
+    );
+    assert!(
+        !learner_log.contains('\u{1b}'),
+        "no colour codes: {learner_log}"
+    );
     for dir in [calm, hit] {
         std::fs::remove_dir_all(dir).unwrap();
     }

@@ -39,7 +39,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 21] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 22] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -123,6 +123,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 21] = [
     (
         "penalty-scale",
         include_str!("../../configs/experiments/penalty-scale.toml"),
+    ),
+    (
+        "grid-search-p10",
+        include_str!("../../configs/experiments/grid-search-p10.toml"),
     ),
 ];
 

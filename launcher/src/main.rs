@@ -32,7 +32,7 @@ struct Cli {
     command: Option<Tool>,
     /// Actor processes; 0 runs actors and the learner in this process [default: 0, or
     /// what the resumed run used].
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     actors: Option<usize>,
     /// Environment id; picks `configs/<ID>.toml` unless --config is given.
     #[arg(long, value_name = "ID")]
@@ -40,10 +40,12 @@ struct Cli {
     /// cops-cg, cops-gd, trpo, trpo-ent, tnpg, vpg, rwr, cem or cma-es.
     #[arg(long, value_parser = parse_algo)]
     algo: Option<Algo>,
-    /// Iterations in all (with --resume: the run's new total).
-    #[arg(long)]
+    /// Iterations in all (with --resume: the run's new total) [default: the config's].
+    // Hyphen values reach the parser, so `-5` is refused naming the flag.
+    #[arg(long, allow_hyphen_values = true, value_parser = clap::value_parser!(u64).range(1..))]
     iterations: Option<u64>,
-    #[arg(long)]
+    /// The run's seed [default: the config's, 0 in the shipped ones].
+    #[arg(long, allow_hyphen_values = true)]
     seed: Option<u64>,
     /// A config file to start from instead of the built-in one.
     #[arg(long, value_name = "FILE")]
@@ -58,8 +60,8 @@ struct Cli {
     #[arg(long, value_name = "DIR")]
     run_dir: Option<PathBuf>,
     /// Actor threads of the single-process mode [default: the number of cores].
-    #[arg(long, value_name = "N")]
-    threads: Option<usize>,
+    #[arg(long, value_name = "N", allow_hyphen_values = true, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    threads: Option<u64>,
     /// Continues the run in DIR from its newest checkpoint, with its own config.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["env", "algo", "seed", "config", "sets", "run_dir"])]
     resume: Option<PathBuf>,
@@ -713,10 +715,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         );
         return Ok(());
     }
-    let threads = cli
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()))
-        .max(1);
+    let threads = cli.threads.map_or_else(
+        || std::thread::available_parallelism().map_or(2, |n| n.get()),
+        |n| n as usize,
+    );
     let iterations = config.run.iterations;
     train_in_process_until(&config, &dir, threads, resume, &STOP, |m, d| {
         reporter.report(&ProgressLine::new(m, d, iterations))

@@ -121,6 +121,16 @@ fn bad_input_is_a_one_line_error_with_exit_code_2() {
     assert_usage_error(&launcher(&["--resume", "/nonexistent"]), "/nonexistent");
     // A missing argument is named on the one line (clap puts it on the next).
     assert_usage_error(&launcher(&["eval"]), "<RUN_DIR>");
+    // Numbers out of range name their flag; zero iterations or threads are refused.
+    for (flag, value) in [
+        ("--iterations", "-5"),
+        ("--iterations", "0"),
+        ("--actors", "-1"),
+        ("--threads", "0"),
+        ("--seed", "-2"),
+    ] {
+        assert_usage_error(&launcher(&["--env", "pocman", flag, value]), flag);
+    }
     assert_usage_error(&launcher(&["reproduce"]), "<EXPERIMENT>");
 }
 

@@ -687,6 +687,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             actor_cmd: launch.actor_cmd.as_deref(),
             iterations: config.run.iterations,
             resume,
+            restarts: launcher::processes::RestartPolicy::default(),
         };
         let report = run_processes(&dir, &options, &STOP, |p| reporter.report(p))?;
         reporter.finish();

@@ -2,8 +2,10 @@
 //!
 //! The launcher writes the run's resolved config, starts `learner --run-id R --config FILE`
 //! and `actor --run-id R --actor-id i --config FILE` (or the user's `--actor-cmd`), restarts
-//! an actor that dies (a bounded number of times, logged), and when the learner exits stops
-//! the actors, removes the run's shared memory and returns the learner's exit status.
+//! an actor that dies (with backoff, at most [`RestartPolicy::max_in_window`] times within a
+//! window, as process supervisors do), fails the run when no actor is left, and when the
+//! learner exits stops the actors, removes the run's shared memory and returns the learner's
+//! exit status.
 
 use std::fs::File;
 use std::io::{BufRead, BufReader};
@@ -13,8 +15,55 @@ use std::time::{Duration, Instant};
 
 use learner::metrics::ProgressLine;
 
-/// Restarts allowed per actor before it is left dead.
-pub const MAX_RESTARTS_PER_ACTOR: u32 = 5;
+/// When a dead actor is started again. A rate rather than a budget: a long run survives
+/// sporadic crashes, an actor that cannot run at all gives up within seconds.
+#[derive(Clone, Copy, Debug)]
+pub struct RestartPolicy {
+    /// Restarts of one actor allowed within `window`; one more and it is left dead.
+    pub max_in_window: usize,
+    pub window: Duration,
+    /// The wait before the first restart in a window, doubled for each further one.
+    pub first_backoff: Duration,
+    pub max_backoff: Duration,
+}
+
+impl Default for RestartPolicy {
+    fn default() -> Self {
+        Self {
+            max_in_window: 5,
+            window: Duration::from_secs(60),
+            first_backoff: Duration::from_millis(100),
+            max_backoff: Duration::from_secs(5),
+        }
+    }
+}
+
+impl RestartPolicy {
+    /// After a death at `now` with the earlier restarts `recent` (times, oldest first):
+    /// the wait before the restart, or `None` when the actor has used up its window.
+    /// Restarts older than the window are forgotten.
+    pub fn next(
+        &self,
+        recent: &mut std::collections::VecDeque<Instant>,
+        now: Instant,
+    ) -> Option<Duration> {
+        while recent
+            .front()
+            .is_some_and(|&t| now.duration_since(t) > self.window)
+        {
+            recent.pop_front();
+        }
+        if recent.len() >= self.max_in_window {
+            return None;
+        }
+        let doubled = self.first_backoff.saturating_mul(1 << recent.len().min(20));
+        Some(doubled.min(self.max_backoff))
+    }
+}
+
+/// How long the learner may run on once every actor has exited cleanly (it tells them to
+/// stop at its end, then exits itself): longer, and the actors went on their own.
+const ALL_ACTORS_GONE_GRACE: Duration = Duration::from_secs(15);
 const POLL: Duration = Duration::from_millis(200);
 const ACTOR_EXIT_GRACE: Duration = Duration::from_secs(10);
 /// How long a learner asked to stop may take for its last update and checkpoint.
@@ -44,8 +93,13 @@ pub fn new_run_id() -> String {
 struct ActorProcess {
     id: u32,
     child: Child,
-    restarts: u32,
+    /// Times of this actor's restarts within the policy's window.
+    recent: std::collections::VecDeque<Instant>,
+    /// A restart waiting out its backoff.
+    restart_at: Option<Instant>,
     finished: bool,
+    /// Why it was left dead, when it was.
+    gave_up: Option<String>,
 }
 
 /// What a distributed run did.
@@ -99,6 +153,8 @@ pub struct ProcessOptions<'a> {
     pub iterations: u64,
     /// The learner continues from the newest checkpoint in the run directory.
     pub resume: bool,
+    /// When a dead actor is started again.
+    pub restarts: RestartPolicy,
 }
 
 /// Sends SIGTERM: the learner writes its final checkpoint and exits.
@@ -131,8 +187,10 @@ pub fn run_processes(
             Ok(ActorProcess {
                 id,
                 child: spawn_actor(&actor_bin, run_id, id, &config, dir)?,
-                restarts: 0,
+                recent: std::collections::VecDeque::new(),
+                restart_at: None,
                 finished: false,
+                gave_up: None,
             })
         })
         .collect::<anyhow::Result<_>>()?;
@@ -177,6 +235,7 @@ pub fn run_processes(
         };
     let mut restarts = 0;
     let mut asked_to_stop: Option<Instant> = None;
+    let mut all_gone_since: Option<Instant> = None;
     let learner_status = loop {
         // Blocks for the next line or one supervision tick, whichever comes first.
         match lines.recv_timeout(POLL) {
@@ -201,27 +260,76 @@ pub fn run_processes(
             }
             continue;
         }
+        let now = Instant::now();
         for a in &mut team {
             if a.finished {
+                continue;
+            }
+            if let Some(at) = a.restart_at {
+                if now >= at {
+                    a.restart_at = None;
+                    a.recent.push_back(now);
+                    restarts += 1;
+                    a.child = spawn_actor(&actor_bin, run_id, a.id, &config, dir)?;
+                    pids.push(a.child.id());
+                }
                 continue;
             }
             if let Some(status) = a.child.try_wait()? {
                 if status.success() {
                     a.finished = true;
-                } else if a.restarts < MAX_RESTARTS_PER_ACTOR {
-                    a.restarts += 1;
-                    restarts += 1;
-                    protocol::tell!(
-                        "actor {} exited ({status}); restart {} of {MAX_RESTARTS_PER_ACTOR}",
-                        a.id,
-                        a.restarts
-                    );
-                    a.child = spawn_actor(&actor_bin, run_id, a.id, &config, dir)?;
-                    pids.push(a.child.id());
-                } else {
-                    protocol::tell!("actor {} exited ({status}) and has no restarts left", a.id);
-                    a.finished = true;
+                    continue;
                 }
+                let policy = options.restarts;
+                match policy.next(&mut a.recent, now) {
+                    Some(wait) => {
+                        protocol::tell!(
+                            "actor {} exited ({status}); restarting it in {:.1} s ({} of {} within {} s)",
+                            a.id,
+                            wait.as_secs_f64(),
+                            a.recent.len() + 1,
+                            policy.max_in_window,
+                            policy.window.as_secs()
+                        );
+                        a.restart_at = Some(now + wait);
+                    }
+                    None => {
+                        let why = format!(
+                            "actor {} exited ({status}) {} times within {} s (see {})",
+                            a.id,
+                            policy.max_in_window + 1,
+                            policy.window.as_secs(),
+                            dir.join(format!("actor-{}.log", a.id)).display()
+                        );
+                        protocol::tell!("{why}; it is not restarted again");
+                        a.gave_up = Some(why);
+                        a.finished = true;
+                    }
+                }
+            }
+        }
+        // No actor left: the learner would wait for work that never comes.
+        if team.iter().all(|a| a.finished) {
+            let failed: Vec<&str> = team.iter().filter_map(|a| a.gave_up.as_deref()).collect();
+            let since = *all_gone_since.get_or_insert(now);
+            if !failed.is_empty() || since.elapsed() > ALL_ACTORS_GONE_GRACE {
+                terminate(&learner);
+                let deadline = Instant::now() + LEARNER_STOP_GRACE;
+                while learner.try_wait()?.is_none() && Instant::now() < deadline {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                let _ = learner.kill();
+                let _ = learner.wait();
+                protocol::transport::iceoryx::remove_run_files(run_id);
+                let reason = if failed.is_empty() {
+                    format!(
+                        "every actor exited on its own while the learner still waited for work (see {})",
+                        dir.join("actor-0.log").display()
+                    )
+                } else {
+                    failed.join("; ")
+                };
+                anyhow::bail!("no actor is left: {reason}");
             }
         }
     };
@@ -257,4 +365,35 @@ pub fn run_processes(
 fn say(line: &str) {
     use std::io::Write;
     let _ = writeln!(std::io::stdout(), "{line}");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn restarts_back_off_and_stop_within_a_window_and_come_back_after_it() {
+        let policy = RestartPolicy::default();
+        let t0 = Instant::now();
+        let mut recent = std::collections::VecDeque::new();
+        let mut waits = Vec::new();
+        let mut now = t0;
+        while let Some(wait) = policy.next(&mut recent, now) {
+            waits.push(wait.as_millis());
+            now += wait;
+            recent.push_back(now);
+        }
+        assert_eq!(waits, [100, 200, 400, 800, 1600]);
+        // A minute after those restarts the window is clear again.
+        let later = now + policy.window + Duration::from_secs(1);
+        assert_eq!(policy.next(&mut recent, later), Some(policy.first_backoff));
+        assert!(recent.is_empty());
+        // The backoff is capped.
+        let slow = RestartPolicy {
+            max_in_window: 30,
+            ..policy
+        };
+        let mut many: std::collections::VecDeque<Instant> = (0..20).map(|_| t0).collect();
+        assert_eq!(slow.next(&mut many, t0), Some(slow.max_backoff));
+    }
 }

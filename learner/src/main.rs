@@ -154,6 +154,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         if let Some(found) = transport.wait_spec(Duration::from_secs(1))? {
             break found;
         }
+        // Ctrl-C or SIGTERM before any actor came: nothing to checkpoint.
+        if STOP.load(Ordering::Relaxed) {
+            drop(transport);
+            remove_run_files(&cli.run_id);
+            return Err(Stopped.into());
+        }
         if started.elapsed().as_secs() > cli.actor_wait_s {
             anyhow::bail!(
                 "no actor announced itself on run `{}` within {} s",

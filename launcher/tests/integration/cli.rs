@@ -135,6 +135,32 @@ fn bad_input_is_a_one_line_error_with_exit_code_2() {
 }
 
 #[test]
+fn a_run_whose_actors_cannot_start_fails_with_one_line_instead_of_hanging() {
+    let dir = tempdir("false-actors");
+    let out = launcher(&[
+        "--actors",
+        "2",
+        "--actor-cmd",
+        "/bin/false",
+        "--env",
+        "fvrs-5-5-full",
+        "--iterations",
+        "3",
+        "--run-dir",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success(), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let last = stderr.trim_end().lines().last().unwrap_or_default();
+    assert!(
+        last.contains("no actor is left") && last.contains("actor-0.log"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("restarting it in 0.1 s"), "{stderr}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
 fn a_closed_stderr_does_not_turn_an_error_into_a_panic() {
     use std::process::Stdio;
     // `launcher ... 2>&1 | head -0`: the reader is gone before the error is written.

@@ -454,7 +454,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             progress.finish();
             let report = report.map_err(|e| {
                 if e.is::<launcher::sweep::SweepStopped>() {
-                    anyhow::Error::new(Stopped)
+                    anyhow::Error::new(Stopped { done: None })
                 } else {
                     e
                 }
@@ -692,8 +692,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         let report = run_processes(&dir, &options, &STOP, |p| reporter.report(p))?;
         reporter.finish();
         if STOP.load(Ordering::Relaxed) {
-            protocol::say!("{resume_hint}");
-            return Err(Stopped.into());
+            return Err(stopped_run(&dir, &resume_hint));
         }
         if !report.learner.success() {
             let why = last_line(&dir.join("learner.log"))
@@ -727,18 +726,52 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     reporter.finish();
     protocol::say!("metrics in {}", dir.join("metrics.csv").display());
     if STOP.load(Ordering::Relaxed) {
-        protocol::say!("{resume_hint}");
-        return Err(Stopped.into());
+        return Err(stopped_run(&dir, &resume_hint));
     }
     Ok(())
 }
 
-/// The run was stopped by Ctrl-C: exit code 130, as shells expect.
-#[derive(Debug, thiserror::Error)]
-#[error(
-    "stopped by Ctrl-C; metrics.csv holds the iterations completed, the last one is checkpointed, and the run's shared memory is removed"
-)]
-struct Stopped;
+/// The run (or sweep) was stopped by SIGINT or SIGTERM: exit code 130, as shells expect.
+#[derive(Debug)]
+struct Stopped {
+    /// Iterations the run completed; `None` for a sweep.
+    done: Option<u64>,
+}
+
+impl std::fmt::Display for Stopped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // The handler cannot tell SIGINT from SIGTERM: name both.
+        let signal = "stopped by a signal (Ctrl-C or SIGTERM)";
+        match self.done {
+            Some(0) => write!(
+                f,
+                "{signal} before an iteration completed: nothing to resume; the run's shared memory is removed"
+            ),
+            Some(n) => write!(
+                f,
+                "{signal} after {n} iterations: metrics.csv holds them, the last is checkpointed, and the run's shared memory is removed"
+            ),
+            None => write!(
+                f,
+                "{signal}: finished runs are kept, a run under way continues from its checkpoint"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for Stopped {}
+
+/// The error of a stopped run in `dir`, after printing how to resume it if there is
+/// anything to resume.
+fn stopped_run(dir: &std::path::Path, resume_hint: &str) -> anyhow::Error {
+    // Rows of metrics.csv after its header: the iterations completed.
+    let done = std::fs::read_to_string(dir.join("metrics.csv"))
+        .map_or(0, |m| m.lines().count().saturating_sub(1) as u64);
+    if done > 0 {
+        protocol::say!("{resume_hint}");
+    }
+    Stopped { done: Some(done) }.into()
+}
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()

@@ -352,9 +352,14 @@ fn ctrl_c_stops_the_learner_and_the_actors_and_exits_130() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(String::from_utf8_lossy(&out.stderr).contains("stopped by Ctrl-C"));
-    // The final checkpoint holds every iteration metrics.csv has a row for.
+    // The final checkpoint holds every iteration metrics.csv has a row for, and the
+    // message says how many.
     let rows = std::fs::read_to_string(&metrics).unwrap().lines().count() as u64 - 1;
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(&format!("(Ctrl-C or SIGTERM) after {rows} iterations")),
+        "{stderr}"
+    );
     assert!(
         dir.join(format!("checkpoints/iter-{rows:06}.safetensors"))
             .exists(),

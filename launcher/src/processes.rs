@@ -127,6 +127,30 @@ fn open_log(path: &Path, what: &str) -> anyhow::Result<File> {
     Ok(log)
 }
 
+/// Makes `command`'s child get SIGTERM when the launcher dies, however it dies (a `kill -9`
+/// leaves no chance to clean up otherwise): the learner then checkpoints and removes the
+/// run's shared memory, and no actor outlives the run. Linux's parent-death signal fires
+/// when the spawning thread ends, so children are spawned from the supervising thread,
+/// which outlives them.
+fn die_with_launcher(command: &mut Command) -> &mut Command {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: the closure runs in the child between fork and exec and calls only
+    // async-signal-safe functions (getpid, getppid, prctl, kill).
+    let parent = unsafe { libc::getpid() };
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The launcher died before the signal was armed.
+            if libc::getppid() != parent {
+                libc::kill(libc::getpid(), libc::SIGTERM);
+            }
+            Ok(())
+        })
+    }
+}
+
 fn spawn_actor(
     cmd: &Path,
     run_id: &str,
@@ -135,7 +159,7 @@ fn spawn_actor(
     dir: &Path,
 ) -> anyhow::Result<Child> {
     let log = open_log(&dir.join(format!("actor-{id}.log")), &format!("actor {id}"))?;
-    Ok(Command::new(cmd)
+    Ok(die_with_launcher(&mut Command::new(cmd))
         .args(["--run-id", run_id, "--actor-id", &id.to_string()])
         .arg("--config")
         .arg(config)
@@ -202,7 +226,7 @@ pub fn run_processes(
     };
     let learner_log = open_log(&dir.join("learner.log"), what)?;
     let mut command = Command::new(&learner_bin);
-    command
+    die_with_launcher(&mut command)
         .args(["--run-id", run_id])
         .arg("--config")
         .arg(&config)

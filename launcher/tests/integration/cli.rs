@@ -161,6 +161,56 @@ fn a_run_whose_actors_cannot_start_fails_with_one_line_instead_of_hanging() {
 }
 
 #[test]
+fn the_children_of_a_launcher_killed_with_sigkill_do_not_outlive_it() {
+    let dir = tempdir("orphans");
+    let mut run = Command::new(env!("CARGO_BIN_EXE_launcher"))
+        .args([
+            "--actors",
+            "1",
+            "--env",
+            "fvrs-5-5-full",
+            "--iterations",
+            "100000",
+        ])
+        .arg("--run-dir")
+        .arg(&dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let metrics = dir.join("metrics.csv");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while std::fs::read_to_string(&metrics).map_or(0, |m| m.lines().count()) < 3 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the run did not start"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let config = dir.join("config.toml");
+    let children = || {
+        let out = Command::new("pgrep")
+            .args(["-f", "--", &format!("--config {}", config.display())])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&out.stdout).lines().count()
+    };
+    assert_eq!(children(), 2, "the learner and the actor run");
+    run.kill().unwrap();
+    run.wait().unwrap();
+    // A generous bound: the learner checkpoints on its SIGTERM, then exits.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while children() > 0 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the launcher's children outlived it"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
 fn a_closed_stderr_does_not_turn_an_error_into_a_panic() {
     use std::process::Stdio;
     // `launcher ... 2>&1 | head -0`: the reader is gone before the error is written.

@@ -18,7 +18,7 @@ use std::time::Duration;
 use cops::actor::runtime::{ActorTimeouts, run_actor};
 use cops::actor::sampler::SlotSampler;
 use cops::actor::serve::{ServeOptions, connect};
-use cops::actor::{Env, EnvConfig, make_env};
+use cops::actor::{AnyEnv, Env, EnvConfig, make_env};
 use cops::protocol::transport::iceoryx::{BatchHeader, IceoryxActor};
 use cops::protocol::transport::{
     ActorTransport, BatchShape, SlotBatchMut, TransportError, Weights, WorkReply,
@@ -172,8 +172,21 @@ fn run() -> Result<(), String> {
         Err(_) => Plan::Honest,
     };
     let options = ServeOptions::default();
+    cops::protocol::cli::stop_on_signals();
+    let served = serve_faulty(env, &run_id, actor_id, plan, &options);
+    cops::protocol::transport::iceoryx::leave_run(&run_id);
+    served
+}
+
+fn serve_faulty(
+    env: AnyEnv,
+    run_id: &str,
+    actor_id: u32,
+    plan: Plan,
+    options: &ServeOptions,
+) -> Result<(), String> {
     let (inner, network) =
-        connect(env.spec(), &run_id, actor_id, &options).map_err(|e| e.to_string())?;
+        connect(env.spec(), run_id, actor_id, options).map_err(|e| e.to_string())?;
     let mut transport = Faulty {
         inner,
         plan,

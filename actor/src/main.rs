@@ -1,8 +1,10 @@
 //! `actor`: serve a run (`actor --run-id R --actor-id N --env ID`), inspect an environment,
 //! or roll out a baseline policy in it.
 //!
-//! Exit codes: 0 success, 2 bad input (an unknown env id, a bad option or flag), 1 anything
-//! else.
+//! Exit codes: 0 success (the learner said the run is over), 2 bad input (an unknown env id,
+//! a bad option or flag), 130 stopped by SIGINT or SIGTERM, 1 anything else (among it: the
+//! learner refused or aborted the run, or vanished). Every exit removes what the actor put
+//! into shared memory.
 
 use std::process::ExitCode;
 
@@ -310,6 +312,13 @@ fn main() -> ExitCode {
             protocol::tell!("error: {e}");
             if e.is::<UsageError>() {
                 ExitCode::from(2)
+            } else if matches!(
+                e.downcast_ref::<actor::serve::ServeError>(),
+                Some(actor::serve::ServeError::Transport(
+                    protocol::transport::TransportError::Stopped
+                ))
+            ) {
+                ExitCode::from(130)
             } else {
                 ExitCode::FAILURE
             }

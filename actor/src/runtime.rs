@@ -103,6 +103,17 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
                 .set_weights(&weights)
                 .map_err(|e| TransportError::Other(e.to_string()))?;
         }
+        // Whatever transport brought it, a work item is checked before it sizes anything.
+        item.check()
+            .map_err(|why| TransportError::Other(format!("work answer: {why}")))?;
+        let held = sampler.candidates_held();
+        if let Some((_, end)) = item.candidates
+            && end as usize > held
+        {
+            return Err(TransportError::Other(format!(
+                "work answer: candidates up to {end}, the weights hold {held}"
+            )));
+        }
         sampler.sample(&item, actor_id);
         let shape = sampler.shape();
         transport.send_batch_with(shape, &mut |out| sampler.write(out))?;

@@ -141,7 +141,7 @@ impl<E: Env + Clone> SlotSampler<E> {
     }
 
     /// Candidates in the weights adopted last.
-    fn candidates_held(&self) -> usize {
+    pub fn candidates_held(&self) -> usize {
         self.params.len() / self.network.n_params().max(1)
     }
 

@@ -11,7 +11,7 @@
 use std::time::{Duration, Instant};
 
 use protocol::transport::TransportError;
-use protocol::transport::iceoryx::{IceoryxActor, Limits};
+use protocol::transport::iceoryx::{IceoryxActor, Limits, leave_run};
 use protocol::{Network, spec_hash};
 
 use crate::env::Env;
@@ -62,26 +62,35 @@ pub enum ServeError {
 }
 
 /// Serves run `run_id` as actor `actor_id` with copies of `env`, until the learner says stop.
+///
+/// SIGINT and SIGTERM end it with [`TransportError::Stopped`] (unless the process installed
+/// its own handler first), and on every way out it leaves the run's shared memory as it
+/// found it: the last process of a run removes the run's files.
 pub fn serve<E: Env + Clone>(
     env: E,
     run_id: &str,
     actor_id: u32,
     options: ServeOptions,
 ) -> Result<ActorReport, ServeError> {
-    let (mut end, network) = connect(env.spec(), run_id, actor_id, &options)?;
-    let mut sampler = SlotSampler::new(env, network);
-    Ok(run_actor(
-        &mut end,
-        &mut sampler,
-        actor_id,
-        options.timeouts,
-    )?)
+    protocol::cli::stop_on_signals();
+    let served = (|| {
+        let (mut end, network) = connect(env.spec(), run_id, actor_id, &options)?;
+        let mut sampler = SlotSampler::new(env, network);
+        Ok(run_actor(
+            &mut end,
+            &mut sampler,
+            actor_id,
+            options.timeouts,
+        )?)
+    })();
+    leave_run(run_id);
+    served
 }
 
 /// The handshake alone: announces `spec`, waits for the learner's run description and
 /// checks it; returns the transport and the run's network, ready for
 /// [`run_actor`] (with any [`ActorTransport`](protocol::transport::ActorTransport) wrapped
-/// around it).
+/// around it). Whoever calls it calls [`leave_run`] after dropping the transport.
 pub fn connect(
     spec: &protocol::EnvSpec,
     run_id: &str,

@@ -581,6 +581,19 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
     }
 }
 
+/// `--actor-cmd` must name an executable file: found out before anything is created, not as
+/// an OS error from the first spawn.
+fn check_actor_cmd(cmd: &Path) -> Result<(), ConfigError> {
+    use std::os::unix::fs::PermissionsExt;
+    let why = match std::fs::metadata(cmd) {
+        Err(e) => e.to_string(),
+        Ok(m) if !m.is_file() => "not a file".into(),
+        Ok(m) if m.permissions().mode() & 0o111 == 0 => "not executable".into(),
+        Ok(_) => return Ok(()),
+    };
+    Err(ConfigError(format!("--actor-cmd {}: {why}", cmd.display())))
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     if let Some(t) = cli.command {
         return tool(t);
@@ -588,8 +601,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let (config, dir, launch, resume) = match &cli.resume {
         Some(dir) => {
             let path = dir.join("config.toml");
-            let text = std::fs::read_to_string(&path)
-                .map_err(|e| ConfigError(format!("--resume {}: {e}", dir.display())))?;
+            if !dir.is_dir() {
+                return Err(
+                    ConfigError(format!("--resume {}: no such directory", dir.display())).into(),
+                );
+            }
+            let text = std::fs::read_to_string(&path).map_err(|e| {
+                ConfigError(format!(
+                    "--resume {}: not a run directory ({}: {e})",
+                    dir.display(),
+                    path.display()
+                ))
+            })?;
             let mut config: RunConfig = toml::from_str(&text)
                 .map_err(|e| ConfigError(format!("{}: {}", path.display(), e.message().trim())))?;
             if let Some(n) = cli.iterations {
@@ -610,6 +633,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 actor_cmd: cli.actor_cmd.clone().or(launch.actor_cmd),
                 run_id: launch.run_id,
             };
+            if let Some(cmd) = &launch.actor_cmd {
+                check_actor_cmd(cmd)?;
+            }
             (config, dir.clone(), launch, true)
         }
         None => {
@@ -624,6 +650,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             if let Some(path) = &cli.config {
                 overrides = overrides.with_config_file(path)?;
+            }
+            if let Some(cmd) = &cli.actor_cmd {
+                check_actor_cmd(cmd)?;
             }
             let config = compose(&overrides)?;
             let dir = cli
@@ -645,7 +674,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 run_id: (actors > 0 || cli.actor_cmd.is_some())
                     .then(launcher::processes::new_run_id),
             };
-            std::fs::write(dir.join(LAUNCH_FILE), toml::to_string(&launch)?)?;
+            let path = dir.join(LAUNCH_FILE);
+            std::fs::write(&path, toml::to_string(&launch)?)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
             (config, dir, launch, false)
         }
     };

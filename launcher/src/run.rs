@@ -12,7 +12,7 @@ use learner::session::{Session, SessionError, Start};
 use protocol::Network;
 use protocol::transport::in_process::InProcessLearner;
 
-use crate::config::RunConfig;
+use crate::config::{ConfigError, RunConfig};
 
 /// The default run directory: `runs/<env>__<algo>__s<seed>__<timestamp>`.
 pub fn default_run_dir(config: &RunConfig) -> PathBuf {
@@ -25,18 +25,31 @@ pub fn default_run_dir(config: &RunConfig) -> PathBuf {
     ))
 }
 
-/// Creates `dir` with the resolved `config.toml`. Refuses a directory that already holds a
-/// run, so that nothing is overwritten.
+/// Whether `dir` holds a run that got going: a metrics row or a checkpoint. A directory
+/// left by a start that failed before its first iteration (a config, a launch file, logs)
+/// does not count, so that the same command can be given again once the cause is fixed.
+pub fn holds_a_run(dir: &Path) -> bool {
+    let rows = std::fs::read_to_string(dir.join("metrics.csv"))
+        .map_or(0, |m| m.lines().count().saturating_sub(1));
+    let checkpoints =
+        std::fs::read_dir(dir.join("checkpoints")).map_or(0, |entries| entries.flatten().count());
+    rows > 0 || checkpoints > 0
+}
+
+/// Creates `dir` with the resolved `config.toml`. Refuses (as a usage error) a directory
+/// that already holds a run, so that nothing is overwritten, and a path that is no directory.
 pub fn create_run_dir(dir: &Path, config: &RunConfig) -> anyhow::Result<()> {
-    if dir.join("metrics.csv").exists() || dir.join("config.toml").exists() {
-        anyhow::bail!(
-            "run directory {} already holds a run; choose another --run-dir",
-            dir.display()
-        );
+    let usage = |why: String| ConfigError(format!("--run-dir {}: {why}", dir.display()));
+    if dir.exists() && !dir.is_dir() {
+        return Err(usage("exists and is not a directory".into()).into());
     }
-    std::fs::create_dir_all(dir)?;
+    if holds_a_run(dir) {
+        return Err(usage("already holds a run; choose another --run-dir".into()).into());
+    }
+    std::fs::create_dir_all(dir).map_err(|e| usage(e.to_string()))?;
     let text = toml::to_string(config)?;
-    std::fs::write(dir.join("config.toml"), text)?;
+    let path = dir.join("config.toml");
+    std::fs::write(&path, text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     Ok(())
 }
 

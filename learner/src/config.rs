@@ -428,8 +428,17 @@ impl SamplingConfig {
         if self.slots == 0 || self.slots > u32::MAX as usize {
             return fail("sampling.slots", "at least 1");
         }
-        if self.envs_per_slot == 0 || self.envs_per_slot > 4096 {
+        if self.envs_per_slot == 0 || self.envs_per_slot > protocol::transport::MAX_COPIES as usize
+        {
             return fail("sampling.envs_per_slot", "an integer in 1..=4096");
+        }
+        // An actor refuses a slot larger than this (protocol::transport::MAX_SLOT_STEPS).
+        if (self.steps_per_copy() * self.envs_per_slot) as u64 > protocol::transport::MAX_SLOT_STEPS
+        {
+            return fail(
+                "sampling.steps_per_iteration",
+                "at most 16777216 steps a slot (steps_per_iteration / slots)",
+            );
         }
         if !(self.slot_lease_s.is_finite() && self.slot_lease_s > 0.0) {
             return fail(

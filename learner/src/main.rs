@@ -23,7 +23,7 @@ use learner::service::{ServiceError, WorkQueue};
 use learner::session::{Session, SessionError, Start};
 use learner::{AlgorithmConfig, Learner, SamplingConfig};
 use protocol::transport::RunDescription;
-use protocol::transport::iceoryx::{IceoryxLearner, Limits, remove_run_files};
+use protocol::transport::iceoryx::{IceoryxLearner, Limits, leave_run};
 use protocol::{NetworkConfig, spec_hash};
 use serde::Deserialize;
 
@@ -46,7 +46,8 @@ struct Cli {
     iterations: Option<u64>,
     #[arg(long)]
     seed: Option<u64>,
-    /// How many actors to tell to stop at the end (by default everyone who asks within 3 s).
+    /// At the end every actor is told to stop at once; the learner then waits up to 3 s for
+    /// them to leave, or up to 30 s when this is given (the launcher gives its actor count).
     #[arg(long, value_name = "N")]
     expect_actors: Option<usize>,
     /// Seconds to wait for the first actor.
@@ -67,9 +68,11 @@ enum Progress {
     Json,
 }
 
-/// Set by SIGINT or SIGTERM: stop after the current iteration (or while collecting one),
+/// Raised by SIGINT or SIGTERM: stop after the current iteration (or while collecting one),
 /// write the final checkpoint, exit 130.
-static STOP: AtomicBool = AtomicBool::new(false);
+fn stop() -> &'static AtomicBool {
+    protocol::cli::stop_flag()
+}
 
 /// The exit code of a run aborted because a slot failed everywhere: resuming would only
 /// fail again.
@@ -149,15 +152,36 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
 
     let mut transport = IceoryxLearner::new(&cli.run_id, Limits::default(), 0)?;
+    let outcome = serve(&cli, &config, &dir, &mut transport);
+    // Every way out tells the actors first (those serving stop, those still waiting learn
+    // why), then leaves the run; the last process out removes the run's shared memory.
+    let reason = match &outcome {
+        Ok(()) => "the run is over".to_string(),
+        Err(e) => format!("the learner stopped: {e}"),
+    };
+    let linger = Duration::from_secs(if cli.expect_actors.is_some() { 30 } else { 3 });
+    if let Err(e) = transport.close_run(&reason, linger) {
+        tracing::warn!("could not tell the actors that the run closed: {e}");
+    }
+    drop(transport);
+    leave_run(&cli.run_id);
+    outcome
+}
+
+/// The run itself, from waiting for the first actor to the final checkpoint.
+fn serve(
+    cli: &Cli,
+    config: &FileConfig,
+    dir: &std::path::Path,
+    transport: &mut IceoryxLearner,
+) -> anyhow::Result<()> {
     let started = Instant::now();
     let (first, spec) = loop {
         if let Some(found) = transport.wait_spec(Duration::from_secs(1))? {
             break found;
         }
         // Ctrl-C or SIGTERM before any actor came: nothing to checkpoint.
-        if STOP.load(Ordering::Relaxed) {
-            drop(transport);
-            remove_run_files(&cli.run_id);
+        if stop().load(Ordering::Relaxed) {
             return Err(Stopped.into());
         }
         if started.elapsed().as_secs() > cli.actor_wait_s {
@@ -205,8 +229,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     );
     let queue = WorkQueue::with_lease(Duration::from_secs_f64(config.sampling.slot_lease_s))
         .with_max_rejected(config.actors.max_rejected);
-    let (mut session, start) =
-        Session::start(learner, queue, &dir, &config.checkpoint, cli.resume)?;
+    let (mut session, start) = Session::start(learner, queue, dir, &config.checkpoint, cli.resume)?;
     match start {
         Start::Fresh => {}
         Start::Resumed {
@@ -227,7 +250,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
     }
     while session.learner().iteration() < config.run.iterations {
-        let (row, d) = match session.iteration(&mut transport, Duration::from_millis(500), &STOP) {
+        let (row, d) = match session.iteration(transport, Duration::from_millis(500), stop()) {
             Ok(done) => done,
             Err(SessionError::Service(ServiceError::Stopped { .. })) => break,
             Err(e) => return Err(e.into()),
@@ -240,7 +263,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             ),
             Progress::Text => protocol::say!("{}", line.text()),
         }
-        if STOP.load(Ordering::Relaxed) {
+        if stop().load(Ordering::Relaxed) {
             break;
         }
     }
@@ -248,20 +271,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     if let Some(path) = session.save()? {
         protocol::say!("checkpoint {}", path.display());
     }
-    let stopped = STOP.load(Ordering::Relaxed);
-    let (_, mut queue) = session.into_parts();
-    if stopped {
-        drop(transport);
-        remove_run_files(&cli.run_id);
+    if stop().load(Ordering::Relaxed) {
         return Err(Stopped.into());
     }
-    // Every actor that asks within the grace period is told to stop.
-    match cli.expect_actors {
-        Some(n) => queue.shutdown(&mut transport, n, Duration::from_secs(30))?,
-        None => queue.shutdown(&mut transport, usize::MAX, Duration::from_secs(3))?,
-    }
-    drop(transport);
-    remove_run_files(&cli.run_id);
     Ok(())
 }
 
@@ -288,7 +300,7 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let _ = ctrlc::set_handler(|| STOP.store(true, Ordering::Relaxed));
+    protocol::cli::stop_on_signals();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -139,7 +139,8 @@ impl WorkQueue {
         let mut received: Vec<Option<T::Batch>> = (0..slots).map(|_| None).collect();
         let mut outstanding = slots;
         let mut failures: Vec<Vec<u32>> = vec![Vec::new(); slots];
-        let mut leased: Vec<Option<Instant>> = vec![None; slots];
+        // When each slot was handed out, and to whom.
+        let mut leased: Vec<Option<(Instant, u32)>> = vec![None; slots];
         while outstanding > 0 {
             if stop.load(Ordering::Relaxed) {
                 return Err(ServiceError::Stopped { iteration });
@@ -148,7 +149,7 @@ impl WorkQueue {
             // still welcome if it comes first (a slot's content is fixed by its seed).
             for slot in 0..slots {
                 if received[slot].is_none()
-                    && leased[slot].is_some_and(|since| since.elapsed() > self.lease)
+                    && leased[slot].is_some_and(|(since, _)| since.elapsed() > self.lease)
                 {
                     tracing::warn!("iteration {iteration} slot {slot}: lease expired, re-queued");
                     leased[slot] = None;
@@ -156,13 +157,15 @@ impl WorkQueue {
                     queue.push_back(slot as u32);
                 }
             }
-            while let (Some(_), Some(_)) = (queue.front(), self.waiting.front()) {
-                let (slot, actor) = (
-                    queue.pop_front().unwrap(),
-                    self.waiting.pop_front().unwrap(),
-                );
+            while let (Some(&slot), Some(&actor)) = (queue.front(), self.waiting.front()) {
+                queue.pop_front();
+                if received[slot as usize].is_some() {
+                    // Re-queued, then its first batch came after all.
+                    continue;
+                }
+                self.waiting.pop_front();
                 match transport.reply(actor, WorkReply::Work(item(slot))) {
-                    Ok(()) => leased[slot as usize] = Some(Instant::now()),
+                    Ok(()) => leased[slot as usize] = Some((Instant::now(), actor)),
                     // The actor went away after asking: the slot waits for someone else.
                     Err(TransportError::Disconnected(_)) => queue.push_front(slot),
                     Err(e) => return Err(e.into()),
@@ -172,6 +175,22 @@ impl WorkQueue {
                 None => {}
                 Some(LearnerEvent::WorkRequested { actor_id }) => {
                     self.ask(transport, actor_id)?;
+                }
+                Some(LearnerEvent::ActorGone { actor_id }) => {
+                    // Its slots will never come: hand them out again now, not after the lease.
+                    self.waiting.retain(|&a| a != actor_id);
+                    for slot in 0..slots {
+                        if received[slot].is_none()
+                            && leased[slot].is_some_and(|(_, a)| a == actor_id)
+                        {
+                            tracing::warn!(
+                                "iteration {iteration} slot {slot}: actor {actor_id} is gone, re-queued"
+                            );
+                            leased[slot] = None;
+                            self.counters.slot_retries += 1;
+                            queue.push_back(slot as u32);
+                        }
+                    }
                 }
                 Some(LearnerEvent::Batch(batch)) => {
                     let view = batch.view();

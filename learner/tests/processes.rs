@@ -77,17 +77,150 @@ fn two_actor_processes_started_before_the_learner_complete_a_run() {
     assert_eq!(metrics.lines().count(), 6, "{metrics}");
     let stdout = String::from_utf8_lossy(&learner.stdout);
     assert!(stdout.contains("env fvrs-5-5-full (from actor"), "{stdout}");
-    let leftovers = std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .flatten()
-        .filter(|e| {
-            e.file_name()
-                .to_string_lossy()
-                .starts_with(&format!("cops_{run_id}_"))
-        })
-        .count();
-    assert_eq!(leftovers, 0, "the run's shared memory is gone");
+    assert_no_files_of(&run_id);
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Every file of run `run_id` in /dev/shm and /tmp/iceoryx2 (at any depth).
+fn files_of(run_id: &str) -> Vec<PathBuf> {
+    fn walk(dir: &std::path::Path, prefix: &str, found: &mut Vec<PathBuf>) {
+        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                walk(&path, prefix, found);
+            } else if entry.file_name().to_string_lossy().starts_with(prefix) {
+                found.push(path);
+            }
+        }
+    }
+    let prefix = format!("cops_{run_id}_");
+    let mut found = Vec::new();
+    walk(std::path::Path::new("/dev/shm"), &prefix, &mut found);
+    walk(std::path::Path::new("/tmp/iceoryx2"), &prefix, &mut found);
+    found
+}
+
+fn assert_no_files_of(run_id: &str) {
+    let left = files_of(run_id);
+    assert!(left.is_empty(), "run {run_id} left {left:?}");
+}
+
+fn serving_actor(run_id: &str, env: &str) -> std::process::Child {
+    Command::new(actor_binary())
+        .args(["--run-id", run_id, "--actor-id", "0", "--env", env])
+        .args(["--learner-wait-s", "60"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits (up to `limit`) for `child` to exit; its exit code and stderr.
+fn finish(mut child: std::process::Child, limit: Duration) -> (Option<i32>, String) {
+    let deadline = Instant::now() + limit;
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("the process did not stop within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = child.wait_with_output().unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn signal(child: &std::process::Child, name: &str) {
+    let ok = Command::new("kill")
+        .args([&format!("-{name}"), &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "kill -{name}");
+}
+
+/// Waits until the process has opened the run's services (its files exist).
+fn wait_for_files(run_id: &str) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while files_of(run_id).is_empty() {
+        assert!(Instant::now() < deadline, "run {run_id} never started");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn a_learner_that_refuses_the_run_tells_the_waiting_actor_why_and_no_file_is_left() {
+    let run_id = format!("refuse{}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("cops-{run_id}"));
+    let actor = serving_actor(&run_id, "fvrs-5-5-full");
+    wait_for_files(&run_id);
+    let pocman = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/pocman.toml");
+    let learner = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(["--run-id", &run_id, "--config", pocman.to_str().unwrap()])
+        .args(["--run-dir", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(learner.status.code(), Some(2));
+    // Before the fix the actor waited out its 60 s for a learner that had long gone.
+    let (code, stderr) = finish(actor, Duration::from_secs(20));
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(
+        stderr.contains("the learner closed the run")
+            && stderr.contains("the config names env `pocman`"),
+        "{stderr}"
+    );
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert_no_files_of(&run_id);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_actor_waiting_for_its_learner_stops_on_sigint_and_sigterm_and_leaves_no_file() {
+    for name in ["INT", "TERM"] {
+        let run_id = format!("sig{name}{}", std::process::id());
+        let actor = serving_actor(&run_id, "fvrs-5-5-full");
+        wait_for_files(&run_id);
+        signal(&actor, name);
+        let (code, stderr) = finish(actor, Duration::from_secs(10));
+        assert_eq!(code, Some(130), "SIG{name}: {stderr}");
+        assert!(stderr.contains("stopped by a signal"), "{stderr}");
+        assert_no_files_of(&run_id);
+    }
+}
+
+#[test]
+fn an_actor_whose_learner_is_killed_stops_and_removes_the_run_files() {
+    let run_id = format!("orphan{}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("cops-{run_id}"));
+    let actor = serving_actor(&run_id, "fvrs-5-5-full");
+    let mut learner = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(["--run-id", &run_id, "--config", config().to_str().unwrap()])
+        .args(["--iterations", "100000", "--run-dir", dir.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Kill the learner once it is well into the run.
+    let metrics = dir.join("metrics.csv");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while std::fs::read_to_string(&metrics).map_or(0, |m| m.lines().count()) < 3 {
+        assert!(Instant::now() < deadline, "the run did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    learner.kill().unwrap();
+    learner.wait().unwrap();
+    // Before the fix the actor went on asking for 120 s (its learner-silence limit).
+    let (code, stderr) = finish(actor, Duration::from_secs(20));
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(
+        stderr.contains("the learner of the run is gone"),
+        "{stderr}"
+    );
+    // The last process out removed the dead learner's files too.
+    assert_no_files_of(&run_id);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

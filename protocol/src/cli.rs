@@ -1,5 +1,27 @@
 //! What the three binaries share about talking to a terminal: output that survives a closed
-//! pipe, and usage errors on one line.
+//! pipe, usage errors on one line, and the flag that SIGINT and SIGTERM raise.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// Makes SIGINT and SIGTERM raise the process' stop flag ([`stop_requested`]) instead of
+/// killing it, so that it can leave its run cleanly (its shared memory removed). Idempotent;
+/// false if another handler was installed first (the process then keeps that one).
+pub fn stop_on_signals() -> bool {
+    static INSTALLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *INSTALLED.get_or_init(|| ctrlc::set_handler(|| STOP.store(true, Ordering::Relaxed)).is_ok())
+}
+
+/// Whether SIGINT or SIGTERM arrived (see [`stop_on_signals`]).
+pub fn stop_requested() -> bool {
+    STOP.load(Ordering::Relaxed)
+}
+
+/// The stop flag itself, for code that takes an `&AtomicBool`.
+pub fn stop_flag() -> &'static AtomicBool {
+    &STOP
+}
 
 /// `println!` that ignores a closed stdout: a pipe whose reader went away (`| head -1`) must
 /// not kill a process mid-run with a panic.

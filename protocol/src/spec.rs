@@ -55,6 +55,12 @@ impl EnvSpec {
         if self.n_actions < 2 {
             return fail("n_actions must be at least 2");
         }
+        if self.input_dim > crate::network::MAX_INPUT_DIM {
+            return fail("input_dim must be at most 16777216");
+        }
+        if self.n_actions > crate::network::MAX_ACTIONS {
+            return fail("n_actions must be at most 65536");
+        }
         if !(self.discount > 0.0 && self.discount <= 1.0) {
             return fail("discount must be in (0, 1]");
         }

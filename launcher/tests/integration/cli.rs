@@ -132,6 +132,66 @@ fn bad_input_is_a_one_line_error_with_exit_code_2() {
         assert_usage_error(&launcher(&["--env", "pocman", flag, value]), flag);
     }
     assert_usage_error(&launcher(&["reproduce"]), "<EXPERIMENT>");
+    // Paths: each error names the path and what is wrong with it.
+    let file = tempdir("a-file");
+    std::fs::write(&file, "not a directory").unwrap();
+    let file_s = file.to_str().unwrap();
+    let out = launcher(&["--env", "fvrs-5-5-full", "--run-dir", file_s]);
+    assert_usage_error(&out, "is not a directory");
+    assert_usage_error(&out, file_s);
+    assert_usage_error(&launcher(&["--resume", file_s]), "no such directory");
+    let empty = tempdir("not-a-run");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = launcher(&["--resume", empty.to_str().unwrap()]);
+    assert_usage_error(&out, "not a run directory");
+    assert_usage_error(&out, "config.toml");
+    // A missing actor command is named before anything is created.
+    let fresh = tempdir("no-actor-cmd");
+    let out = launcher(&[
+        "--env",
+        "fvrs-5-5-full",
+        "--actor-cmd",
+        "/nonexistent/my-actor",
+        "--run-dir",
+        fresh.to_str().unwrap(),
+    ]);
+    assert_usage_error(&out, "--actor-cmd /nonexistent/my-actor");
+    assert!(!fresh.exists(), "nothing was created");
+    // A directory that holds a run is a usage error; it is not overwritten.
+    let done = tempdir("holds-a-run");
+    let one = |dir: &std::path::Path| {
+        launcher(&[
+            "--env",
+            "fvrs-5-5-full",
+            "--iterations",
+            "1",
+            "--run-dir",
+            dir.to_str().unwrap(),
+        ])
+    };
+    assert!(one(&done).status.success());
+    let before = std::fs::read_to_string(done.join("metrics.csv")).unwrap();
+    assert_usage_error(&one(&done), "already holds a run");
+    assert_eq!(
+        std::fs::read_to_string(done.join("metrics.csv")).unwrap(),
+        before
+    );
+    // What a start that failed before its first iteration left does not block the same
+    // command once the cause is gone.
+    let half = tempdir("half-made");
+    std::fs::create_dir_all(&half).unwrap();
+    std::fs::write(half.join("config.toml"), "left by a failed start").unwrap();
+    std::fs::write(half.join("learner.log"), "--- learner started ---").unwrap();
+    let out = one(&half);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for dir in [empty, done, half] {
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+    std::fs::remove_file(file).unwrap();
 }
 
 #[test]
@@ -361,6 +421,61 @@ fn an_actor_killed_mid_run_is_restarted_and_the_metrics_match_an_undisturbed_run
     for dir in [calm, hit] {
         std::fs::remove_dir_all(dir).unwrap();
     }
+}
+
+#[test]
+fn a_dead_actors_slot_is_handed_out_again_at_once_not_after_its_lease() {
+    let dir = tempdir("gone");
+    // A lease the test would never outlive: only the death itself can free the slot.
+    let run = Command::new(env!("CARGO_BIN_EXE_launcher"))
+        .args([
+            "--actors",
+            "2",
+            "--env",
+            "fvrs-5-5-noise",
+            "--iterations",
+            "60",
+        ])
+        .args(["--set", "sampling.slot_lease_s=3600", "--run-dir"])
+        .arg(&dir)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let metrics = dir.join("metrics.csv");
+    let pattern = format!(
+        "actor --run-id [0-9]+ --actor-id 0 --config {}",
+        dir.join("config.toml").display()
+    );
+    // An actor killed between two slots holds none; three kills make it all but certain
+    // that one of them takes a slot with it.
+    for rows in [4, 14, 24] {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+        while std::fs::read_to_string(&metrics).map_or(0, |m| m.lines().count()) < rows {
+            assert!(std::time::Instant::now() < deadline, "the run stalled");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let killed = Command::new("pkill")
+            .args(["-9", "-f", &pattern])
+            .status()
+            .unwrap();
+        assert!(killed.success(), "actor 0 was running");
+    }
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(run.wait_with_output().unwrap()));
+    let out = rx
+        .recv_timeout(std::time::Duration::from_secs(300))
+        .expect("the run waited for the lease of the dead actor's slot");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(&metrics).unwrap().lines().count(),
+        61
+    );
+    std::fs::remove_dir_all(dir).unwrap();
 }
 
 #[test]

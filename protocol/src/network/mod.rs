@@ -39,6 +39,15 @@ pub use mlp::MlpConfig;
 /// States per chunk of a batched evaluation.
 pub const CHUNK: usize = 256;
 
+/// The largest input a network takes (values per state).
+pub const MAX_INPUT_DIM: usize = 1 << 24;
+/// The most actions a network chooses among.
+pub const MAX_ACTIONS: usize = 1 << 16;
+/// The widest layer (units, or filters).
+pub const MAX_UNITS: usize = 1 << 20;
+/// The most parameters a network may have (a weights message of 1 GiB in f32).
+pub const MAX_PARAMS: usize = 1 << 28;
+
 /// The policy network of a run (the `[network]` config section).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
@@ -127,10 +136,38 @@ impl Network {
                 "needs input_dim >= 1 and n_actions >= 2, got {input_dim} and {n_actions}"
             )));
         }
+        // Sizes come from the wire too (a spec, a run description): bounded before any
+        // arithmetic on them, so that nothing overflows or allocates without end.
+        if input_dim > MAX_INPUT_DIM || n_actions > MAX_ACTIONS {
+            return Err(NetworkError::Shape(format!(
+                "input_dim {input_dim} or n_actions {n_actions} beyond the limits {MAX_INPUT_DIM} and {MAX_ACTIONS}"
+            )));
+        }
+        let widest = match config {
+            NetworkConfig::Mlp(mlp) => mlp.hidden.iter().copied().max(),
+            NetworkConfig::Cnn(cnn) => cnn.hidden.iter().copied().chain([cnn.filters]).max(),
+        };
+        if widest.is_some_and(|w| w > MAX_UNITS) {
+            return Err(NetworkError::Shape(format!(
+                "a layer of more than {MAX_UNITS} units"
+            )));
+        }
         let (windows, shapes) = match config {
             NetworkConfig::Mlp(mlp) => mlp.shapes(input_dim)?,
             NetworkConfig::Cnn(cnn) => cnn.shapes(input_dim)?,
         };
+        let size = shapes.iter().try_fold(0usize, |total, shape| {
+            let layer = shape
+                .fan_in
+                .checked_mul(shape.fan_out)?
+                .checked_add(shape.fan_out)?;
+            total.checked_add(layer)
+        });
+        if size.is_none_or(|n| n > MAX_PARAMS) {
+            return Err(NetworkError::Shape(format!(
+                "more than the {MAX_PARAMS} parameters a network may have"
+            )));
+        }
         let mut offset = 0;
         let mut layers = Vec::new();
         let mut blocks = Vec::new();
@@ -159,8 +196,16 @@ impl Network {
                 glorot_limit: shape.glorot_limit,
             });
         }
-        let last = layers.last().expect("at least one hidden layer");
+        let Some(last) = layers.last() else {
+            return Err(NetworkError::Shape("no hidden layer".into()));
+        };
         let features = last.rows * last.fan_out;
+        let total = offset + features * n_actions;
+        if total > MAX_PARAMS {
+            return Err(NetworkError::Shape(format!(
+                "{total} parameters, more than the {MAX_PARAMS} a network may have"
+            )));
+        }
         blocks.push(ParamBlock {
             name: "theta".into(),
             offset,

@@ -18,6 +18,7 @@
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -110,7 +111,8 @@ pub struct SpecMessage {
 }
 
 impl SpecMessage {
-    fn encode(actor_id: u32, spec: &EnvSpec) -> Result<Self, TransportError> {
+    /// The message announcing `spec`; an id or options text too long for the wire is refused.
+    pub fn encode(actor_id: u32, spec: &EnvSpec) -> Result<Self, TransportError> {
         let bytes = spec.id.as_bytes();
         if bytes.len() > MAX_ENV_ID {
             return Err(TransportError::Other(format!(
@@ -144,7 +146,9 @@ impl SpecMessage {
         })
     }
 
-    fn decode(&self) -> Result<EnvSpec, String> {
+    /// The spec the message carries, checked ([`EnvSpec::validate`]); lengths beyond the
+    /// arrays are cut to them, bytes that are not UTF-8 are an error.
+    pub fn decode(&self) -> Result<EnvSpec, String> {
         let len = (self.id_len as usize).min(MAX_ENV_ID);
         let id = std::str::from_utf8(&self.id[..len]).map_err(|_| "env id is not UTF-8")?;
         let len = (self.options_len as usize).min(MAX_ENV_OPTIONS);
@@ -164,13 +168,23 @@ impl SpecMessage {
     }
 }
 
-/// The header of the run description (its payload: the description as TOML text).
+/// [`DescriptionHeader::status`]: the payload is the run's description as TOML text.
+pub const DESCRIPTION_OPEN: u32 = 0;
+/// [`DescriptionHeader::status`]: the learner closed the run (it ended, refused it, or
+/// aborted); the payload is the reason as UTF-8 text. Actors still waiting for a
+/// description stop with it.
+pub const DESCRIPTION_CLOSED: u32 = 1;
+
+/// The header of the run description (its payload: the description as TOML text, or the
+/// reason the run closed).
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[type_name("CopsDescriptionHeader")]
 #[repr(C)]
 pub struct DescriptionHeader {
     pub protocol_version: u32,
-    pub reserved: u32,
+    /// [`DESCRIPTION_OPEN`] or [`DESCRIPTION_CLOSED`] (this field was `reserved`, always 0,
+    /// before; a peer that does not know it reads a closed run's reason as a bad description).
+    pub status: u32,
     pub spec_hash: u64,
 }
 
@@ -188,6 +202,9 @@ pub struct WorkRequestMessage {
 pub const ANSWER_WORK: u32 = 0;
 pub const ANSWER_WAIT: u32 = 1;
 pub const ANSWER_SHUTDOWN: u32 = 2;
+/// A [`WorkAnswerMessage::actor_id`] that addresses every actor (only with
+/// [`ANSWER_SHUTDOWN`]: the run is over for everyone).
+pub const ALL_ACTORS: u32 = u32::MAX;
 
 /// The learner answers one actor.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
@@ -206,6 +223,38 @@ pub struct WorkAnswerMessage {
     /// Evolution strategies: the candidates `begin..end` to evaluate (both 0 otherwise).
     pub candidate_begin: u32,
     pub candidate_end: u32,
+}
+
+impl WorkAnswerMessage {
+    /// The reply this message carries; an unknown kind or a work item no actor could sample
+    /// ([`WorkItem::check`]) is an error naming the field.
+    pub fn decode(&self) -> Result<WorkReply, String> {
+        match self.kind {
+            ANSWER_WAIT => Ok(WorkReply::Wait),
+            ANSWER_SHUTDOWN => Ok(WorkReply::Shutdown),
+            ANSWER_WORK => {
+                if self.candidate_begin > self.candidate_end {
+                    return Err(format!(
+                        "candidates {}..{} are reversed",
+                        self.candidate_begin, self.candidate_end
+                    ));
+                }
+                let item = WorkItem {
+                    iteration: self.iteration,
+                    policy_version: self.policy_version,
+                    slot: self.slot,
+                    copies: self.copies,
+                    steps_per_copy: self.steps_per_copy,
+                    seed: self.seed,
+                    candidates: (self.candidate_end > self.candidate_begin)
+                        .then_some((self.candidate_begin, self.candidate_end)),
+                };
+                item.check()?;
+                Ok(WorkReply::Work(item))
+            }
+            other => Err(format!("unknown kind {other}")),
+        }
+    }
 }
 
 /// The sizes every service of a run is created with.
@@ -386,6 +435,58 @@ pub fn open_services(
     })
 }
 
+/// How often a process looks at which nodes of its run are alive: the learner to re-queue
+/// the slots of an actor that died, an actor to notice that its learner is gone.
+const CENSUS_INTERVAL: Duration = Duration::from_millis(250);
+
+/// The names of the run's live nodes (`learner`, `actor_N`), or `None` if iceoryx2 could
+/// not list them. Dead nodes' resources are removed on the way: a dead subscriber would
+/// otherwise hold its publishers' memory (pitfall P1).
+fn live_nodes(node: &Node<ipc::Service>) -> Option<Vec<String>> {
+    let mut names = Vec::new();
+    let mut dead = false;
+    Node::<ipc::Service>::list(node.config(), |state| {
+        match &state {
+            NodeState::Alive(view) => {
+                if let Some(details) = view.details() {
+                    names.push(details.name().as_str().to_string());
+                }
+            }
+            NodeState::Dead(_) => dead = true,
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    })
+    .ok()?;
+    if dead {
+        node.try_cleanup_dead_nodes();
+    }
+    Some(names)
+}
+
+/// Call after this process dropped its end of run `run_id`: when no process of the run is
+/// left alive, removes every file of the run (iceoryx2 keeps a per-prefix management file by
+/// design, and dead nodes leave theirs). The last process out cleans up; returns how many
+/// files went.
+pub fn leave_run(run_id: &str) -> usize {
+    let Ok(config) = run_config(run_id) else {
+        return 0;
+    };
+    let mut alive = false;
+    let listed = Node::<ipc::Service>::list(&config, |state| {
+        if matches!(state, NodeState::Alive(_)) {
+            alive = true;
+            CallbackProgression::Stop
+        } else {
+            CallbackProgression::Continue
+        }
+    });
+    if listed.is_err() || alive {
+        return 0;
+    }
+    remove_run_files(run_id)
+}
+
 /// Removes every file run `run_id` left in `/dev/shm` and `/tmp/iceoryx2` (iceoryx2 keeps a
 /// per-prefix management file by design), once no process of the run is alive. Returns how
 /// many files went.
@@ -500,33 +601,36 @@ impl ReceivedBatch for IceoryxBatch {
     }
 
     fn view(&self) -> SlotBatchView<'_> {
-        let h = self.sample.user_header();
-        let w = self.sample.payload();
-        let n = h.n_steps;
-        let o = h.offsets;
-        // A header that does not fit its payload yields short arrays, which validation
-        // refuses with a "lengths" error: nothing out of bounds is ever read.
-        SlotBatchView {
-            meta: BatchMeta {
-                actor_id: h.actor_id,
-                policy_version: h.policy_version,
-                iteration: h.iteration,
-                slot: h.slot,
-            },
-            input_dim: h.input_dim as usize,
-            n_actions: h.n_actions as usize,
-            inputs: region(
-                w,
-                o[Array::Inputs as usize],
-                n.saturating_mul(u64::from(h.input_dim)),
-            ),
-            actions: region(w, o[Array::Actions as usize], n),
-            rewards: region(w, o[Array::Rewards as usize], n),
-            terminated: region(w, o[Array::Terminated as usize], n),
-            truncated: region(w, o[Array::Truncated as usize], n),
-            behaviour_probs: region(w, o[Array::BehaviourProbs as usize], n),
-            episode_starts: region(w, o[Array::EpisodeStarts as usize], h.n_episodes),
-        }
+        batch_view(self.sample.user_header(), self.sample.payload())
+    }
+}
+
+/// The arrays of a batch with header `h` in its payload words `w`, read in place.
+pub fn batch_view<'a>(h: &BatchHeader, w: &'a [u64]) -> SlotBatchView<'a> {
+    let n = h.n_steps;
+    let o = h.offsets;
+    // A header that does not fit its payload yields short arrays, which validation
+    // refuses with a "lengths" error: nothing out of bounds is ever read.
+    SlotBatchView {
+        meta: BatchMeta {
+            actor_id: h.actor_id,
+            policy_version: h.policy_version,
+            iteration: h.iteration,
+            slot: h.slot,
+        },
+        input_dim: h.input_dim as usize,
+        n_actions: h.n_actions as usize,
+        inputs: region(
+            w,
+            o[Array::Inputs as usize],
+            n.saturating_mul(u64::from(h.input_dim)),
+        ),
+        actions: region(w, o[Array::Actions as usize], n),
+        rewards: region(w, o[Array::Rewards as usize], n),
+        terminated: region(w, o[Array::Terminated as usize], n),
+        truncated: region(w, o[Array::Truncated as usize], n),
+        behaviour_probs: region(w, o[Array::BehaviourProbs as usize], n),
+        episode_starts: region(w, o[Array::EpisodeStarts as usize], h.n_episodes),
     }
 }
 
@@ -577,6 +681,11 @@ pub struct IceoryxLearner {
     /// Actor ids that have announced themselves, and how often one came back.
     announced: std::collections::HashSet<u32>,
     restarts: u64,
+    /// Actors whose node was alive at the last census (or that announced since).
+    live_actors: std::collections::HashSet<u32>,
+    /// Actors found gone, not yet reported by [`LearnerTransport::next_event`].
+    gone: std::collections::VecDeque<u32>,
+    last_census: Instant,
 }
 
 impl IceoryxLearner {
@@ -631,6 +740,9 @@ impl IceoryxLearner {
         Ok(Self {
             announced: std::collections::HashSet::new(),
             restarts: 0,
+            live_actors: std::collections::HashSet::new(),
+            gone: std::collections::VecDeque::new(),
+            last_census: Instant::now(),
             specs,
             description,
             services,
@@ -693,7 +805,7 @@ impl IceoryxLearner {
             .map_err(|e| fail("loan description")(&e))?;
         *sample.user_header_mut() = DescriptionHeader {
             protocol_version: PROTOCOL_VERSION,
-            reserved: 0,
+            status: DESCRIPTION_OPEN,
             spec_hash,
         };
         sample
@@ -703,13 +815,76 @@ impl IceoryxLearner {
         self.notify_actors()
     }
 
+    /// Ends the run for every actor: those serving it are told to shut down, those still
+    /// waiting for the description (and any that arrive now) learn that the run closed and
+    /// why. Then waits up to `linger` for the actors to leave, so that the messages are not
+    /// lost with this process' memory (pitfall P2). Call it on every way out: the end of
+    /// the run, a refusal, an abort, a signal.
+    pub fn close_run(&mut self, reason: &str, linger: Duration) -> Result<(), TransportError> {
+        self.answers
+            .send_copy(WorkAnswerMessage {
+                protocol_version: PROTOCOL_VERSION,
+                actor_id: ALL_ACTORS,
+                kind: ANSWER_SHUTDOWN,
+                ..WorkAnswerMessage::default()
+            })
+            .map_err(|e| fail("send answer")(&e))?;
+        let mut sample = self
+            .description
+            .loan_slice_uninit(reason.len())
+            .map_err(|e| fail("loan description")(&e))?;
+        *sample.user_header_mut() = DescriptionHeader {
+            protocol_version: PROTOCOL_VERSION,
+            status: DESCRIPTION_CLOSED,
+            spec_hash: self.spec_hash,
+        };
+        sample
+            .write_from_slice(reason.as_bytes())
+            .send()
+            .map_err(|e| fail("send description")(&e))?;
+        self.notify_actors()?;
+        let deadline = Instant::now() + linger;
+        loop {
+            // A late subscriber gets the closed description only once this side looks.
+            self.description
+                .update_connections()
+                .map_err(|e| fail("update connections")(&e))?;
+            let actors_left = live_nodes(&self.services.node)
+                .is_none_or(|names| names.iter().any(|n| n.starts_with("actor_")));
+            if !actors_left || !wait_until(&self.wake_me, deadline)? {
+                return Ok(());
+            }
+        }
+    }
+
     /// Counts an announcement; one under an id seen before is a restarted actor (each
     /// publisher's history holds its own last announcement, so every live actor's first
-    /// one reaches a learner that starts late).
+    /// one reaches a learner that starts late), whose earlier process is gone.
     fn note_announcement(&mut self, actor_id: u32) {
         if !self.announced.insert(actor_id) {
             self.restarts += 1;
+            self.gone.push_back(actor_id);
         }
+        self.live_actors.insert(actor_id);
+    }
+
+    /// At most every [`CENSUS_INTERVAL`]: notes the actors whose node is no longer alive.
+    fn census(&mut self) {
+        if self.last_census.elapsed() < CENSUS_INTERVAL {
+            return;
+        }
+        self.last_census = Instant::now();
+        let Some(names) = live_nodes(&self.services.node) else {
+            return;
+        };
+        let alive: std::collections::HashSet<u32> = names
+            .iter()
+            .filter_map(|n| n.strip_prefix("actor_")?.parse().ok())
+            .collect();
+        let mut gone: Vec<u32> = self.live_actors.difference(&alive).copied().collect();
+        gone.sort_unstable();
+        self.gone.extend(gone);
+        self.live_actors = alive;
     }
 
     /// Counts the announcements that arrived since the last look.
@@ -763,6 +938,11 @@ impl LearnerTransport for IceoryxLearner {
                 .update_connections()
                 .map_err(|e| fail("update connections")(&e))?;
             self.drain_announcements()?;
+            self.census();
+            // Before any request: a restarted actor's old slots go back first.
+            if let Some(actor_id) = self.gone.pop_front() {
+                return Ok(Some(LearnerEvent::ActorGone { actor_id }));
+            }
             if let Some(request) = self
                 .requests
                 .receive()
@@ -846,6 +1026,9 @@ pub struct IceoryxActor {
     wake_me: Listener<ipc::Service>,
     spec: Publisher<ipc::Service, SpecMessage, ()>,
     description: Subscriber<ipc::Service, [u8], DescriptionHeader>,
+    /// Whether a learner node was ever seen alive: once it was, its absence ends the actor.
+    learner_seen: bool,
+    last_census: Instant,
 }
 
 impl IceoryxActor {
@@ -923,6 +1106,8 @@ impl IceoryxActor {
             trajectories,
             wake_learner,
             wake_me,
+            learner_seen: false,
+            last_census: Instant::now() - CENSUS_INTERVAL,
         })
     }
 
@@ -966,6 +1151,15 @@ impl IceoryxActor {
                 }
                 let text = String::from_utf8(bytes)
                     .map_err(|_| TransportError::Other("run description is not UTF-8".into()))?;
+                match header.status {
+                    DESCRIPTION_OPEN => {}
+                    DESCRIPTION_CLOSED => return Err(TransportError::Closed(text)),
+                    other => {
+                        return Err(TransportError::Other(format!(
+                            "run description: unknown status {other}"
+                        )));
+                    }
+                }
                 let description: RunDescription = toml::from_str(&text).map_err(|e| {
                     TransportError::Other(format!("run description: {}", e.message()))
                 })?;
@@ -978,11 +1172,29 @@ impl IceoryxActor {
         }
     }
 
-    /// Lets a learner that started after the announcement see it.
-    fn tend(&self) -> Result<(), TransportError> {
+    /// What every wait loop does between waits: lets a learner that started after the
+    /// announcement see it, stops on SIGINT/SIGTERM, and ends the actor once a learner it
+    /// saw is gone (it crashed, or was killed: no answer would ever come).
+    fn tend(&mut self) -> Result<(), TransportError> {
+        if crate::cli::stop_requested() {
+            return Err(TransportError::Stopped);
+        }
         self.spec
             .update_connections()
-            .map_err(|e| fail("update connections")(&e))
+            .map_err(|e| fail("update connections")(&e))?;
+        if self.last_census.elapsed() >= CENSUS_INTERVAL {
+            self.last_census = Instant::now();
+            if let Some(names) = live_nodes(&self.services.node) {
+                let learner = names.iter().any(|n| n == "learner");
+                if self.learner_seen && !learner {
+                    return Err(TransportError::Disconnected(
+                        "the learner of the run is gone".into(),
+                    ));
+                }
+                self.learner_seen |= learner;
+            }
+        }
+        Ok(())
     }
 
     fn notify_learner(&self) -> Result<(), TransportError> {
@@ -1000,23 +1212,19 @@ impl IceoryxActor {
             .map_err(|e| fail("receive answer")(&e))?
         {
             let a = *answer;
-            if a.actor_id != self.actor_id || a.protocol_version != PROTOCOL_VERSION {
+            if a.protocol_version != PROTOCOL_VERSION {
                 continue;
             }
-            return Ok(Some(match a.kind {
-                ANSWER_WORK => WorkReply::Work(WorkItem {
-                    iteration: a.iteration,
-                    policy_version: a.policy_version,
-                    slot: a.slot,
-                    copies: a.copies,
-                    steps_per_copy: a.steps_per_copy,
-                    seed: a.seed,
-                    candidates: (a.candidate_end > a.candidate_begin)
-                        .then_some((a.candidate_begin, a.candidate_end)),
-                }),
-                ANSWER_SHUTDOWN => WorkReply::Shutdown,
-                _ => WorkReply::Wait,
-            }));
+            if a.actor_id == ALL_ACTORS && a.kind == ANSWER_SHUTDOWN {
+                return Ok(Some(WorkReply::Shutdown));
+            }
+            if a.actor_id != self.actor_id {
+                continue;
+            }
+            return a
+                .decode()
+                .map(Some)
+                .map_err(|why| TransportError::Other(format!("work answer: {why}")));
         }
         Ok(None)
     }
@@ -1189,6 +1397,113 @@ mod tests {
         fn drop(&mut self) {
             remove_run_files(&self.0);
         }
+    }
+
+    fn tiny_spec() -> EnvSpec {
+        EnvSpec {
+            id: "custom:tiny".into(),
+            input_dim: 2,
+            n_actions: 2,
+            discount: 0.9,
+            horizon: None,
+            reward_scale: 1.0,
+            options: String::new(),
+        }
+    }
+
+    #[test]
+    fn closing_the_run_stops_the_serving_actors_and_tells_the_waiting_ones_why() {
+        let run = unique_run();
+        let _cleanup = Cleanup(run.clone());
+        let limits = Limits {
+            max_actors: 3,
+            ..Limits::default()
+        };
+        let mut learner = IceoryxLearner::new(&run, limits, 0).unwrap();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let serving = {
+            let (run, ready) = (run.clone(), ready_tx.clone());
+            std::thread::spawn(move || {
+                let mut actor = IceoryxActor::new(&run, 1, limits, 0).unwrap();
+                ready.send(()).unwrap();
+                loop {
+                    if let Some(reply) = actor.request_work(Duration::from_secs(10)).unwrap() {
+                        return reply;
+                    }
+                }
+            })
+        };
+        let waiting = {
+            let run = run.clone();
+            std::thread::spawn(move || {
+                let mut actor = IceoryxActor::new(&run, 2, limits, 0).unwrap();
+                actor.announce(&tiny_spec()).unwrap();
+                ready_tx.send(()).unwrap();
+                loop {
+                    match actor.wait_description(Duration::from_secs(10)) {
+                        Ok(Some(_)) => panic!("the run was closed, not described"),
+                        Ok(None) => continue,
+                        Err(e) => return e,
+                    }
+                }
+            })
+        };
+        ready_rx.recv().unwrap();
+        ready_rx.recv().unwrap();
+        // The serving actor's request is in before the run closes.
+        loop {
+            if let Some(LearnerEvent::WorkRequested { actor_id: 1 }) =
+                learner.next_event(Duration::from_secs(10)).unwrap()
+            {
+                break;
+            }
+        }
+        learner
+            .close_run("refused: a test", Duration::from_secs(10))
+            .unwrap();
+        assert_eq!(serving.join().unwrap(), WorkReply::Shutdown);
+        assert_eq!(
+            waiting.join().unwrap(),
+            TransportError::Closed("refused: a test".into())
+        );
+    }
+
+    #[test]
+    fn an_actor_that_dies_or_comes_back_is_reported_gone_before_its_next_request() {
+        let run = unique_run();
+        let _cleanup = Cleanup(run.clone());
+        let limits = Limits {
+            max_actors: 2,
+            ..Limits::default()
+        };
+        let mut learner = IceoryxLearner::new(&run, limits, 0).unwrap();
+        let next = |learner: &mut IceoryxLearner| loop {
+            if let Some(event) = learner.next_event(Duration::from_secs(10)).unwrap() {
+                return event;
+            }
+        };
+        // Actor 3 announces, asks for work and goes away without a word.
+        {
+            let mut actor = IceoryxActor::new(&run, 3, limits, 0).unwrap();
+            actor.announce(&tiny_spec()).unwrap();
+            actor.request_work(Duration::from_millis(1)).unwrap();
+            let LearnerEvent::WorkRequested { actor_id: 3 } = next(&mut learner) else {
+                panic!("expected actor 3's request");
+            };
+        }
+        let LearnerEvent::ActorGone { actor_id: 3 } = next(&mut learner) else {
+            panic!("expected actor 3 to be reported gone");
+        };
+        // A restarted actor 3: its old incarnation's slots go back before its first request.
+        let mut again = IceoryxActor::new(&run, 3, limits, 0).unwrap();
+        again.announce(&tiny_spec()).unwrap();
+        again.request_work(Duration::from_millis(1)).unwrap();
+        let LearnerEvent::ActorGone { actor_id: 3 } = next(&mut learner) else {
+            panic!("expected the restart to report actor 3's old process gone");
+        };
+        let LearnerEvent::WorkRequested { actor_id: 3 } = next(&mut learner) else {
+            panic!("expected the restarted actor's request");
+        };
     }
 
     #[test]
@@ -1458,6 +1773,7 @@ mod tests {
                     assert_eq!(actor_id, 5);
                     asked_again = true;
                 }
+                LearnerEvent::ActorGone { actor_id } => panic!("actor {actor_id} is alive"),
             }
         }
         let batch = batch.unwrap();

@@ -34,6 +34,40 @@ pub struct WorkItem {
     pub candidates: Option<(u32, u32)>,
 }
 
+/// The most environment copies one slot may step ([`WorkItem::copies`]).
+pub const MAX_COPIES: u32 = 4096;
+/// The most steps one slot may ask for (`copies x steps_per_copy`): a bound on the memory a
+/// work item can make an actor allocate.
+pub const MAX_SLOT_STEPS: u64 = 1 << 24;
+
+impl WorkItem {
+    /// What is wrong with the item, if anything: an actor refuses a work item it could not
+    /// sample (no copies, no steps, a slot larger than [`MAX_SLOT_STEPS`], an empty or
+    /// reversed candidate range) instead of allocating whatever it says.
+    pub fn check(&self) -> Result<(), String> {
+        if let Some((begin, end)) = self.candidates {
+            if begin >= end {
+                return Err(format!("candidates {begin}..{end} are empty"));
+            }
+            return Ok(());
+        }
+        if self.copies == 0 || self.copies > MAX_COPIES {
+            return Err(format!("copies {} not in 1..={MAX_COPIES}", self.copies));
+        }
+        if self.steps_per_copy == 0 {
+            return Err("steps_per_copy is 0".into());
+        }
+        let steps = u64::from(self.copies) * u64::from(self.steps_per_copy);
+        if steps > MAX_SLOT_STEPS {
+            return Err(format!(
+                "{} copies x {} steps exceed {MAX_SLOT_STEPS} steps a slot",
+                self.copies, self.steps_per_copy
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The learner's answer to a work request.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WorkReply {
@@ -92,6 +126,12 @@ pub enum TransportError {
     Disconnected(String),
     #[error("transport: {0}")]
     Other(String),
+    /// SIGINT or SIGTERM arrived while waiting ([`crate::cli::stop_on_signals`]).
+    #[error("stopped by a signal")]
+    Stopped,
+    /// The learner closed the run (it ended, refused this actor's run, or aborted).
+    #[error("the learner closed the run: {0}")]
+    Closed(String),
 }
 
 /// The actor's end.
@@ -136,8 +176,16 @@ impl ReceivedBatch for SlotBatch {
 
 /// Something an actor did, as the learner sees it.
 pub enum LearnerEvent<B> {
-    WorkRequested { actor_id: u32 },
+    WorkRequested {
+        actor_id: u32,
+    },
     Batch(B),
+    /// Actor `actor_id`'s process is gone (it died, or announced itself again after a
+    /// restart): whatever it was sampling will never come, so its slots go back to the
+    /// queue at once instead of after their lease.
+    ActorGone {
+        actor_id: u32,
+    },
 }
 
 /// The learner's end.

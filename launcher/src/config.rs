@@ -289,6 +289,40 @@ pub fn compose(o: &Overrides) -> Result<RunConfig, ConfigError> {
 mod tests {
     use super::*;
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 1000, ..Default::default() })]
+
+        /// A shipped config with its text damaged (cut, something inserted, a line's value
+        /// replaced): composed, or refused on one line naming a key, never a panic.
+        #[test]
+        fn a_damaged_config_file_is_composed_or_refused_on_one_line(
+            file in proptest::sample::select(vec!["fvrs-5-7-noise", "pocman-cnn", "rocksample-5-7"]),
+            cut in proptest::prelude::any::<proptest::sample::Index>(),
+            insert in "[a-z_\\[\\]=\" 0-9.,\n\u{e9}\u{1F600}-]{0,10}",
+            replace_line in proptest::prelude::any::<bool>(),
+        ) {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../configs")
+                .join(format!("{file}.toml"));
+            let text = std::fs::read_to_string(path).unwrap();
+            let mut at = cut.index(text.len() + 1);
+            while !text.is_char_boundary(at) {
+                at -= 1;
+            }
+            let rest = &text[at..];
+            let rest = if replace_line { rest.find('\n').map_or("", |i| &rest[i..]) } else { rest };
+            let damaged = format!("{}{insert}{rest}", &text[..at]);
+            let o = Overrides {
+                config_text: Some(("damaged.toml".into(), damaged)),
+                custom_actor: true,
+                ..Overrides::default()
+            };
+            if let Err(e) = compose(&o) {
+                proptest::prop_assert!(!e.0.contains('\n'), "{}", e.0);
+            }
+        }
+    }
+
     fn env(id: &str) -> Overrides {
         Overrides {
             env: Some(id.into()),

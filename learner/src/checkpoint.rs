@@ -898,6 +898,132 @@ mod tests {
         Sidecar(String),
     }
 
+    /// How a fuzz case damages a checkpoint.
+    #[derive(Clone, Debug)]
+    enum Mutation {
+        /// Cut the tensors file at this fraction of its length.
+        Truncate(f64),
+        /// Flip these bits (byte index fractions and bit numbers) of the tensors file.
+        Flip(Vec<(f64, u8)>),
+        /// Re-serialize with tensor (index) dropped, renamed, reshaped flat, or retyped.
+        Tensor(usize, u8),
+        /// Drop line (index) of the sidecar, or replace its value.
+        Sidecar(usize, Option<String>),
+    }
+
+    fn mutation() -> impl proptest::strategy::Strategy<Value = Mutation> {
+        use proptest::prelude::*;
+        prop_oneof![
+            (0.0f64..1.0).prop_map(Mutation::Truncate),
+            prop::collection::vec((0.0f64..1.0, 0u8..8), 1..6).prop_map(Mutation::Flip),
+            (0usize..8, 0u8..4).prop_map(|(i, how)| Mutation::Tensor(i, how)),
+            (
+                0usize..16,
+                prop::option::of(prop_oneof![
+                    Just("-1".to_string()),
+                    Just("\"x\"".to_string()),
+                    Just("1e999".to_string()),
+                    Just("18446744073709551616".to_string()),
+                ])
+            )
+                .prop_map(|(i, v)| Mutation::Sidecar(i, v)),
+        ]
+    }
+
+    fn damage(tensors: &Path, sidecar: &Path, m: &Mutation) {
+        let bytes = std::fs::read(tensors).unwrap();
+        match m {
+            Mutation::Truncate(f) => {
+                std::fs::write(tensors, &bytes[..(bytes.len() as f64 * f) as usize]).unwrap()
+            }
+            Mutation::Flip(flips) => {
+                let mut bytes = bytes;
+                for &(f, bit) in flips {
+                    let i = ((bytes.len() - 1) as f64 * f) as usize;
+                    bytes[i] ^= 1 << bit;
+                }
+                std::fs::write(tensors, bytes).unwrap();
+            }
+            Mutation::Tensor(index, how) => {
+                let st = SafeTensors::deserialize(&bytes).unwrap();
+                let mut names: Vec<String> = st.names().into_iter().map(str::to_string).collect();
+                names.sort();
+                let target = names[index % names.len()].clone();
+                let mut views = Vec::new();
+                for name in &names {
+                    let t = st.tensor(name).unwrap();
+                    let (mut name, mut dtype, mut shape) =
+                        (name.to_string(), t.dtype(), t.shape().to_vec());
+                    if *name == target {
+                        match how {
+                            0 => continue,
+                            1 => name.push_str(".renamed"),
+                            2 => shape = vec![shape.iter().product()],
+                            _ => {
+                                dtype = match dtype {
+                                    Dtype::F64 => Dtype::I64,
+                                    Dtype::F32 => Dtype::I32,
+                                    other => other,
+                                }
+                            }
+                        }
+                    }
+                    views.push((name, TensorView::new(dtype, shape, t.data()).unwrap()));
+                }
+                let metadata = st_metadata(&bytes);
+                std::fs::write(tensors, safetensors::serialize(views, metadata).unwrap()).unwrap();
+            }
+            Mutation::Sidecar(line, value) => {
+                let text = std::fs::read_to_string(sidecar).unwrap();
+                let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+                let i = line % lines.len();
+                match value {
+                    None => {
+                        lines.remove(i);
+                    }
+                    Some(v) => {
+                        let key = lines[i].split('=').next().unwrap_or("").trim().to_string();
+                        lines[i] = format!("{key} = {v}");
+                    }
+                }
+                std::fs::write(sidecar, lines.join("\n")).unwrap();
+            }
+        }
+    }
+
+    /// The metadata of a safetensors file, to write it back unchanged.
+    fn st_metadata(bytes: &[u8]) -> Option<std::collections::HashMap<String, String>> {
+        let (_, meta) = SafeTensors::read_metadata(bytes).ok()?;
+        meta.metadata().clone()
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 300, ..Default::default() })]
+
+        /// A checkpoint damaged any of these ways is refused with its path on one line, or
+        /// reads back as a state the learner either restores or refuses: never a panic.
+        #[test]
+        fn a_damaged_checkpoint_is_refused_or_restored_never_a_panic(m in mutation()) {
+            let dir = tempdir("fuzz");
+            let l = learner(BaselineKind::Linear);
+            let checkpoints = CheckpointDir::new(&dir, 3);
+            let path = checkpoints.write(&l, &ShellState::default(), 1).unwrap();
+            damage(&path, &path.with_extension("state.toml"), &m);
+            match checkpoints.read(0) {
+                Ok(back) => {
+                    let mut fresh = learner(BaselineKind::Linear);
+                    let _ = fresh.restore(back.learner);
+                }
+                Err(e) => {
+                    let text = e.to_string();
+                    proptest::prop_assert!(text.contains("iter-000000"), "{}", text);
+                    proptest::prop_assert!(!text.contains('\n'), "{}", text);
+                }
+            }
+            std::fs::remove_dir_all(dir).unwrap();
+        }
+    }
+
     #[test]
     fn a_damaged_or_foreign_checkpoint_is_refused_with_its_path() {
         let dir = tempdir("damaged");

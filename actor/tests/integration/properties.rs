@@ -94,3 +94,40 @@ proptest! {
         }
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(1000))]
+
+    /// Any weights message: adopted only when it holds exactly the parameters of whole
+    /// candidates and every value is finite; refused otherwise, with the weights held before
+    /// left as they were.
+    #[test]
+    fn a_weights_message_is_adopted_only_when_it_fits_and_is_finite(
+        n_candidates in prop_oneof![0u32..4, any::<u32>()],
+        extra in -3i64..3,
+        poison in prop::option::of((any::<prop::sample::Index>(), prop_oneof![
+            Just(f32::NAN), Just(f32::INFINITY), Just(f32::NEG_INFINITY)
+        ])),
+    ) {
+        use actor::sampler::SlotSampler;
+        use protocol::transport::Weights;
+        let env = make_env(&EnvConfig::new("fvrs-5-5-full")).unwrap();
+        let spec = env.spec().clone();
+        let net = protocol::Network::new(&protocol::NetworkConfig::default(), spec.input_dim, spec.n_actions).unwrap();
+        let p = net.n_params();
+        let mut sampler = SlotSampler::new(env, net);
+        // Some weights held first, to see that a refusal leaves them.
+        sampler.set_weights(&Weights { policy_version: 1, iteration: 0, n_candidates: 1, params: vec![0.25; p].into() }).unwrap();
+        let whole = p as i64 * i64::from(n_candidates.clamp(1, 3));
+        let len = (whole + extra).max(0) as usize;
+        let mut params = vec![0.5f32; len];
+        if let Some((i, v)) = poison && !params.is_empty() {
+            let i = i.index(params.len());
+            params[i] = v;
+        }
+        let fits = n_candidates <= 3 && extra == 0 && poison.is_none();
+        let result = sampler.set_weights(&Weights { policy_version: 2, iteration: 1, n_candidates, params: params.into() });
+        prop_assert_eq!(result.is_ok(), fits, "{:?}", result);
+        prop_assert_eq!(sampler.policy_version(), Some(if fits { 2 } else { 1 }));
+    }
+}

@@ -18,6 +18,7 @@ pub mod experiment;
 pub mod processes;
 pub mod report;
 pub mod run;
+pub mod soak;
 pub mod stats;
 pub mod sweep;
 pub mod trace;

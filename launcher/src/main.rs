@@ -134,6 +134,37 @@ enum Tool {
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
     },
+    /// A run under faults: SIGKILL of random actors at random times, SIGSTOP/SIGCONT of
+    /// actors, SIGKILL of the learner followed by a resume; then its deterministic metrics
+    /// are compared with the same run undisturbed (`--actors 0`). Exit 0 when they are
+    /// identical and no shared memory is left; 1 otherwise.
+    Soak {
+        /// Environment id (its `configs/<ID>.toml`).
+        #[arg(long, value_name = "ID", default_value = "fvrs-5-7-noise")]
+        env: String,
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=16))]
+        actors: u64,
+        #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(2..))]
+        iterations: u64,
+        /// SIGKILLs of a random actor, at random iterations.
+        #[arg(long, default_value_t = 100)]
+        actor_kills: usize,
+        /// SIGKILLs of the learner, spread evenly; each is followed by a resume.
+        #[arg(long, default_value_t = 3)]
+        learner_kills: usize,
+        /// SIGSTOPs of a random actor for 0.5-5 s each [default: a tenth of the kills].
+        #[arg(long)]
+        stops: Option<usize>,
+        /// The run's seed, and the chaos' (which process, when).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Overrides a config key of the run (repeatable).
+        #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+        sets: Vec<String>,
+        /// Where the two runs go [default: runs/soak-<env>-s<seed>-<time>].
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
     /// The newest checkpoint's stochastic policy on fresh episodes: mean +- stderr (a
     /// sweep's finished run: its kept policy.safetensors); `--greedy`: its most probable
     /// actions.
@@ -549,6 +580,47 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             );
             launcher::trace::draw(&t, &title, &path).map_err(anyhow::Error::msg)?;
             protocol::say!("{title}: {}", path.display());
+            Ok(())
+        }
+        Tool::Soak {
+            env,
+            actors,
+            iterations,
+            actor_kills,
+            learner_kills,
+            stops,
+            seed,
+            sets,
+            out,
+        } => {
+            let config = compose(&Overrides {
+                env: Some(env.clone()),
+                sets,
+                iterations: Some(iterations),
+                seed: Some(seed),
+                ..Overrides::default()
+            })?;
+            let out = out.unwrap_or_else(|| {
+                let stamp = chrono::Local::now().format("%Y%m%d-%H%M%S");
+                PathBuf::from("runs")
+                    .join(format!("soak-{}-s{seed}-{stamp}", env.replace(':', "_")))
+            });
+            let options = launcher::soak::SoakOptions {
+                config,
+                actors: actors as usize,
+                actor_kills,
+                learner_kills,
+                stops: stops.unwrap_or(actor_kills / 10),
+                seed,
+                out: out.clone(),
+            };
+            protocol::say!(
+                "soak: the undisturbed run, then the same with faults, in {}",
+                out.display()
+            );
+            let report = launcher::soak::soak(&options, &STOP)?;
+            protocol::say!("{}", report.summary(&options));
+            anyhow::ensure!(report.passed(), "the soak failed: see {}", out.display());
             Ok(())
         }
         Tool::Eval {

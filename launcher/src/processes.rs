@@ -238,6 +238,8 @@ pub fn run_processes(
     if options.resume {
         command.arg("--resume");
     }
+    // The launcher files the learner's stderr in learner.log itself.
+    command.args(["--log", "-"]);
     let mut learner = command.stdout(Stdio::piped()).stderr(learner_log).spawn()?;
     // The learner's stdout: progress objects for the caller, anything else passed through.
     let (lines_tx, lines) = std::sync::mpsc::channel::<String>();

@@ -60,6 +60,74 @@ struct Cli {
     /// `text` lines or one `json` object per iteration (what the launcher reads).
     #[arg(long, value_enum, default_value_t = Progress::Text)]
     progress: Progress,
+    /// Where the log goes besides stderr, appended to with a line marking each start
+    /// [default: RUN_DIR/learner.log]; `-` for stderr alone (the launcher, which files the
+    /// learner's stderr itself).
+    #[arg(long, value_name = "FILE")]
+    log: Option<PathBuf>,
+}
+
+/// The log file of a learner started by hand: warnings and the final error line go there
+/// as well as to stderr, so that a run keeps its evidence however it was started.
+static LOG: std::sync::OnceLock<std::sync::Mutex<std::fs::File>> = std::sync::OnceLock::new();
+
+/// Opens the log (appending, with a start line) and routes tracing to stderr and to it.
+fn start_logging(cli: &Cli) {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    let stderr = tracing_subscriber::fmt::layer()
+        .with_writer(std::io::stderr)
+        // Colour codes only for a terminal: a log file gets plain text.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
+    let path = match &cli.log {
+        Some(p) if p.as_os_str() == "-" => None,
+        Some(p) => Some(p.clone()),
+        None => Some(
+            cli.run_dir
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("runs").join(&cli.run_id))
+                .join("learner.log"),
+        ),
+    };
+    let file = path.and_then(|path| {
+        use std::io::Write;
+        if let Some(dir) = path.parent() {
+            let _ = std::fs::create_dir_all(dir);
+        }
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .inspect_err(|e| protocol::tell!("warning: log {}: {e}", path.display()))
+            .ok()?;
+        let stamp = chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ");
+        let _ = writeln!(file, "--- learner started {stamp} ---");
+        let _ = LOG.set(std::sync::Mutex::new(file.try_clone().ok()?));
+        Some(file)
+    });
+    let file = file.map(|f| {
+        tracing_subscriber::fmt::layer()
+            .with_writer(std::sync::Mutex::new(f))
+            .with_ansi(false)
+    });
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    tracing_subscriber::registry()
+        .with(filter)
+        .with(stderr)
+        .with(file)
+        .init();
+}
+
+/// A line for stderr and the log file.
+fn report(line: &str) {
+    protocol::tell!("{line}");
+    if let Some(log) = LOG.get()
+        && let Ok(mut f) = log.lock()
+    {
+        use std::io::Write;
+        let _ = writeln!(f, "{line}");
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -279,15 +347,6 @@ fn serve(
 
 fn main() -> ExitCode {
     protocol::transport::iceoryx::quiet_logs();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        // Colour codes only for a terminal: a log file gets plain text.
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) if !e.use_stderr() => {
@@ -301,10 +360,11 @@ fn main() -> ExitCode {
         }
     };
     protocol::cli::stop_on_signals();
+    start_logging(&cli);
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            protocol::tell!("error: {e}");
+            report(&format!("error: {e}"));
             if e.is::<Stopped>() {
                 ExitCode::from(130)
             } else if matches!(

@@ -81,27 +81,8 @@ fn two_actor_processes_started_before_the_learner_complete_a_run() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// Every file of run `run_id` in /dev/shm and /tmp/iceoryx2 (at any depth).
-fn files_of(run_id: &str) -> Vec<PathBuf> {
-    fn walk(dir: &std::path::Path, prefix: &str, found: &mut Vec<PathBuf>) {
-        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
-            let path = entry.path();
-            if path.is_dir() {
-                walk(&path, prefix, found);
-            } else if entry.file_name().to_string_lossy().starts_with(prefix) {
-                found.push(path);
-            }
-        }
-    }
-    let prefix = format!("cops_{run_id}_");
-    let mut found = Vec::new();
-    walk(std::path::Path::new("/dev/shm"), &prefix, &mut found);
-    walk(std::path::Path::new("/tmp/iceoryx2"), &prefix, &mut found);
-    found
-}
-
 fn assert_no_files_of(run_id: &str) {
-    let left = files_of(run_id);
+    let left = protocol::transport::iceoryx::run_files(run_id);
     assert!(left.is_empty(), "run {run_id} left {left:?}");
 }
 
@@ -144,7 +125,7 @@ fn signal(child: &std::process::Child, name: &str) {
 /// Waits until the process has opened the run's services (its files exist).
 fn wait_for_files(run_id: &str) {
     let deadline = Instant::now() + Duration::from_secs(20);
-    while files_of(run_id).is_empty() {
+    while protocol::transport::iceoryx::run_files(run_id).is_empty() {
         assert!(Instant::now() < deadline, "run {run_id} never started");
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -173,6 +154,13 @@ fn a_learner_that_refuses_the_run_tells_the_waiting_actor_why_and_no_file_is_lef
     );
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert_no_files_of(&run_id);
+    // A learner started by hand keeps its own log, with the reason it stopped.
+    let log = std::fs::read_to_string(dir.join("learner.log")).unwrap();
+    assert!(log.starts_with("--- learner started "), "{log}");
+    assert!(
+        log.contains("error: the config names env `pocman`"),
+        "{log}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

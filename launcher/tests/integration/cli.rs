@@ -13,6 +13,20 @@ fn tempdir(name: &str) -> std::path::PathBuf {
     dir
 }
 
+/// Waits until `metrics` (a run's metrics.csv) has `lines` lines, header included; fails
+/// after `seconds`.
+fn wait_for_rows(metrics: &std::path::Path, lines: usize, seconds: u64) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(seconds);
+    while std::fs::read_to_string(metrics).map_or(0, |m| m.lines().count()) < lines {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{} did not reach {lines} lines within {seconds} s",
+            metrics.display()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+}
+
 fn assert_usage_error(out: &Output, needle: &str) {
     assert_eq!(out.status.code(), Some(2), "{out:?}");
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -239,14 +253,7 @@ fn the_children_of_a_launcher_killed_with_sigkill_do_not_outlive_it() {
         .spawn()
         .unwrap();
     let metrics = dir.join("metrics.csv");
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-    while std::fs::read_to_string(&metrics).map_or(0, |m| m.lines().count()) < 3 {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the run did not start"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_for_rows(&metrics, 3, 60);
     let config = dir.join("config.toml");
     let children = || {
         let out = Command::new("pgrep")
@@ -370,14 +377,7 @@ fn an_actor_killed_mid_run_is_restarted_and_the_metrics_match_an_undisturbed_run
         .unwrap();
     // Wait until the run is under way, then kill actor 0 without warning.
     let metrics = hit.join("metrics.csv");
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-    while std::fs::read_to_string(&metrics).map_or(0, |m| m.lines().count()) < 6 {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the run did not start"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_for_rows(&metrics, 6, 60);
     // The pattern must not start with "--", or pkill reads it as an option.
     let pattern = format!(
         "actor --run-id [0-9]+ --actor-id 0 --config {}",
@@ -450,11 +450,7 @@ fn a_dead_actors_slot_is_handed_out_again_at_once_not_after_its_lease() {
     // An actor killed between two slots holds none; three kills make it all but certain
     // that one of them takes a slot with it.
     for rows in [4, 14, 24] {
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-        while std::fs::read_to_string(&metrics).map_or(0, |m| m.lines().count()) < rows {
-            assert!(std::time::Instant::now() < deadline, "the run stalled");
-            std::thread::sleep(std::time::Duration::from_millis(20));
-        }
+        wait_for_rows(&metrics, rows, 120);
         let killed = Command::new("pkill")
             .args(["-9", "-f", &pattern])
             .status()
@@ -497,14 +493,7 @@ fn ctrl_c_stops_the_learner_and_the_actors_and_exits_130() {
         .spawn()
         .unwrap();
     let metrics = dir.join("metrics.csv");
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-    while std::fs::read_to_string(&metrics).map_or(0, |m| m.lines().count()) < 4 {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the run did not start"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_for_rows(&metrics, 4, 60);
     let sent = Command::new("kill")
         .args(["-INT", &run.id().to_string()])
         .status()
@@ -628,15 +617,8 @@ fn a_learner_killed_mid_run_resumes_from_its_checkpoint_and_ends_with_the_same_m
         .spawn()
         .unwrap();
     let metrics = hit.join("metrics.csv");
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
     // Past a checkpoint (iteration 6) and in the middle of the next stretch.
-    while std::fs::read_to_string(&metrics).map_or(0, |m| m.lines().count()) < 9 {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the run did not start"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(10));
-    }
+    wait_for_rows(&metrics, 9, 60);
     let pattern = format!(
         "learner --run-id [0-9]+ --config {}",
         hit.join("config.toml").display()
@@ -1329,4 +1311,52 @@ fn reproduce_only_runs_the_picked_cells_and_names_a_bad_pick() {
         String::from_utf8_lossy(&rest.stdout)
     );
     std::fs::remove_dir_all(root).unwrap();
+}
+
+#[test]
+fn two_short_soaks_at_once_end_identical_to_their_undisturbed_runs_and_leave_nothing() {
+    // The short form of `launcher soak` (the README reports a full one): about 10 actor
+    // kills, a learner kill and a resume, a stop; two at once must not disturb each other.
+    let soaks: Vec<_> = [(1, "fvrs-5-5-full"), (2, "fvrs-5-5-noise")]
+        .into_iter()
+        .map(|(seed, env)| {
+            let out = tempdir(&format!("soak-{seed}"));
+            let child = Command::new(env!("CARGO_BIN_EXE_launcher"))
+                .args(["soak", "--env", env, "--actors", "2", "--iterations", "30"])
+                .args([
+                    "--actor-kills",
+                    "10",
+                    "--learner-kills",
+                    "1",
+                    "--stops",
+                    "1",
+                ])
+                .args(["--seed", &seed.to_string(), "--out"])
+                .arg(&out)
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap();
+            (out, child)
+        })
+        .collect();
+    for (out, child) in soaks {
+        let result = child.wait_with_output().unwrap();
+        let stdout = String::from_utf8_lossy(&result.stdout);
+        assert!(
+            result.status.success(),
+            "{stdout}\n{}",
+            String::from_utf8_lossy(&result.stderr)
+        );
+        assert!(
+            stdout.contains("identical to the undisturbed run: yes (30 iterations"),
+            "{stdout}"
+        );
+        assert!(stdout.contains("1 learner kills (of 1)"), "{stdout}");
+        assert!(
+            stdout.contains("files left in /dev/shm and /tmp/iceoryx2: 0"),
+            "{stdout}"
+        );
+        std::fs::remove_dir_all(out).unwrap();
+    }
 }

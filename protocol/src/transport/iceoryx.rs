@@ -487,6 +487,25 @@ pub fn leave_run(run_id: &str) -> usize {
     remove_run_files(run_id)
 }
 
+/// Every file of run `run_id` in `/dev/shm` and `/tmp/iceoryx2` (at any depth).
+pub fn run_files(run_id: &str) -> Vec<std::path::PathBuf> {
+    fn walk(dir: &std::path::Path, prefix: &str, found: &mut Vec<std::path::PathBuf>) {
+        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                walk(&path, prefix, found);
+            } else if entry.file_name().to_string_lossy().starts_with(prefix) {
+                found.push(path);
+            }
+        }
+    }
+    let prefix = format!("cops_{run_id}_");
+    let mut found = Vec::new();
+    walk(std::path::Path::new("/dev/shm"), &prefix, &mut found);
+    walk(std::path::Path::new("/tmp/iceoryx2"), &prefix, &mut found);
+    found
+}
+
 /// Removes every file run `run_id` left in `/dev/shm` and `/tmp/iceoryx2` (iceoryx2 keeps a
 /// per-prefix management file by design), once no process of the run is alive. Returns how
 /// many files went.

@@ -33,9 +33,10 @@ struct ServeArgs {
     /// The run to serve (its learner and actors find each other by it).
     #[arg(long, value_name = "ID")]
     run_id: Option<String>,
+    /// This actor's id, unique within the run (a restarted actor keeps its id).
     #[arg(long, value_name = "N", default_value_t = 0)]
     actor_id: u32,
-    /// Environment id (or take the `[env]` section of --config).
+    /// Environment id (one of `--env` and `--config` is needed): fvrs-5-5-full, fvrs-5-5-noise, fvrs-5-7-full, fvrs-5-7-noise, fvrs-7-8-full, fvrs-7-8-noise, rocksample-4-4, rocksample-5-5, rocksample-5-7, rocksample-7-8, rocksample-11-11, pocman.
     #[arg(long, value_name = "ID")]
     env: Option<String>,
     /// A run config whose `[env]` section describes the environment.
@@ -44,14 +45,14 @@ struct ServeArgs {
     /// Sets an environment option (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     options: Vec<String>,
-    /// Seconds to wait for the learner.
+    /// Seconds to wait for the learner's description of the run before giving up.
     #[arg(long, default_value_t = 600)]
     learner_wait_s: u64,
 }
 
 #[derive(clap::Args)]
 struct EnvArgs {
-    /// Environment id (see `actor info --help` for the list).
+    /// Environment id: fvrs-5-5-full, fvrs-5-5-noise, fvrs-5-7-full, fvrs-5-7-noise, fvrs-7-8-full, fvrs-7-8-noise, rocksample-4-4, rocksample-5-5, rocksample-5-7, rocksample-7-8, rocksample-11-11, pocman.
     #[arg(long, value_name = "ID")]
     env: String,
     /// Sets an environment option, e.g. `--set smell=manhattan` (repeatable).

@@ -34,7 +34,8 @@ struct Cli {
     /// what the resumed run used].
     #[arg(long, allow_hyphen_values = true)]
     actors: Option<usize>,
-    /// Environment id; picks `configs/<ID>.toml` unless --config is given.
+    /// Environment id; picks `configs/<ID>.toml` unless --config is given (one of the two is
+    /// needed): fvrs-5-5-full, fvrs-5-5-noise, fvrs-5-7-full, fvrs-5-7-noise, fvrs-7-8-full, fvrs-7-8-noise, rocksample-4-4, rocksample-5-5, rocksample-5-7, rocksample-7-8, rocksample-11-11, pocman.
     #[arg(long, value_name = "ID")]
     env: Option<String>,
     /// cops-cg, cops-gd, trpo, trpo-ent, tnpg, vpg, rwr, cem or cma-es.
@@ -109,6 +110,7 @@ enum Tool {
     },
     /// Learning curves of any runs (one line each), as SVGs.
     Plot {
+        /// Run directories (each holds a metrics.csv).
         #[arg(required = true, value_name = "RUN_DIR")]
         runs: Vec<PathBuf>,
         /// Where the SVGs go [default: the first run's directory].
@@ -121,6 +123,7 @@ enum Tool {
     /// Draws the Pocman maze with the paths the policy takes, line width by frequency
     /// (thesis Figure 3.6; `--set env.extra_ghost=true` for 3.6 (b)).
     Trace {
+        /// A Pocman run directory (its newest checkpoint, or its kept policy.safetensors).
         #[arg(value_name = "RUN_DIR")]
         run: PathBuf,
         #[arg(long, default_value_t = 100)]
@@ -169,6 +172,7 @@ enum Tool {
     /// sweep's finished run: its kept policy.safetensors); `--greedy`: its most probable
     /// actions.
     Eval {
+        /// A run directory (its newest checkpoint, or its kept policy.safetensors).
         #[arg(value_name = "RUN_DIR")]
         run: PathBuf,
         #[arg(long, default_value_t = 1000)]
@@ -365,40 +369,62 @@ fn duration(seconds: f64) -> String {
 
 /// The progress bar on a terminal, one plain line per iteration otherwise (logs, pipes).
 struct Reporter {
-    bar: Option<indicatif::ProgressBar>,
+    iterations: u64,
+    done: u64,
+    terminal: bool,
+    /// Made at the first iteration, so that what comes before it (the learner's greeting,
+    /// a resume) is not drawn over.
+    bar: std::cell::OnceCell<indicatif::ProgressBar>,
 }
 
 impl Reporter {
     fn new(iterations: u64, done: u64) -> Self {
-        let bar = std::io::stdout().is_terminal().then(|| {
-            let bar = indicatif::ProgressBar::new(iterations);
+        Self {
+            iterations,
+            done,
+            terminal: std::io::stdout().is_terminal(),
+            bar: std::cell::OnceCell::new(),
+        }
+    }
+
+    fn bar(&self) -> &indicatif::ProgressBar {
+        self.bar.get_or_init(|| {
+            let bar = indicatif::ProgressBar::new(self.iterations);
             bar.set_style(
                 indicatif::ProgressStyle::with_template(
                     "{bar:30} {pos}/{len} iterations  {msg}  [{elapsed_precise} < {eta}]",
                 )
                 .expect("a valid template"),
             );
-            bar.set_position(done);
+            bar.set_position(self.done);
             bar
-        });
-        Self { bar }
+        })
     }
 
     fn report(&self, p: &ProgressLine) {
-        match &self.bar {
-            Some(bar) => {
-                bar.set_message(format!(
-                    "steps {}  return {:.3}  disc {:.3}  entropy {:.3}  {:.0} steps/s",
-                    p.env_steps, p.return_mean, p.disc_return_mean, p.entropy, p.steps_per_s
-                ));
-                bar.set_position(p.iteration + 1);
-            }
-            None => protocol::say!("{}", p.text()),
+        if !self.terminal {
+            protocol::say!("{}", p.text());
+            return;
+        }
+        let bar = self.bar();
+        bar.set_message(format!(
+            "steps {}  return {:.3}  disc {:.3}  entropy {:.3}  {:.0} steps/s",
+            p.env_steps, p.return_mean, p.disc_return_mean, p.entropy, p.steps_per_s
+        ));
+        bar.set_position(p.iteration + 1);
+    }
+
+    /// A line above the bar (a bar drawn over by plain output leaves stale copies behind).
+    fn line(&self, line: &str) {
+        match self.bar.get() {
+            Some(bar) => bar.println(line),
+            None => protocol::say!("{line}"),
         }
     }
 
+    /// Leaves the bar's last state on screen, once.
     fn finish(&self) {
-        if let Some(bar) = &self.bar {
+        if let Some(bar) = self.bar.get() {
             bar.abandon();
         }
     }
@@ -432,6 +458,27 @@ fn last_line(path: &Path) -> Option<String> {
         .rev()
         .find(|l| !l.trim().is_empty())
         .map(str::to_string)
+}
+
+/// A run's legend: env, algorithm and seed from its config, or its directory's name.
+fn run_label(dir: &Path) -> String {
+    let name = || {
+        dir.file_name().map_or(dir.display().to_string(), |n| {
+            n.to_string_lossy().into_owned()
+        })
+    };
+    let Some(config) = std::fs::read_to_string(dir.join("config.toml"))
+        .ok()
+        .and_then(|t| toml::from_str::<RunConfig>(&t).ok())
+    else {
+        return name();
+    };
+    format!(
+        "{} {} seed {}",
+        config.env.id,
+        config.algorithm.algo.name(),
+        config.run.seed
+    )
 }
 
 fn tool(tool: Tool) -> anyhow::Result<()> {
@@ -519,17 +566,27 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                         dir.join("metrics.csv.gz")
                     };
                     Curves::read(&path)
-                        .map(|c| {
-                            (
-                                dir.file_name().map_or(dir.display().to_string(), |n| {
-                                    n.to_string_lossy().into_owned()
-                                }),
-                                c,
-                            )
-                        })
+                        .map(|c| (run_label(dir), c))
                         .map_err(|e| ConfigError(e).into())
                 })
                 .collect::<anyhow::Result<_>>()?;
+            // Runs that read alike (the same cell twice) are told apart by their directory.
+            let curves: Vec<(String, Curves)> = curves
+                .iter()
+                .zip(&runs)
+                .map(|((label, c), dir)| {
+                    let twins = curves.iter().filter(|(l, _)| l == label).count();
+                    let name = dir.file_name().map_or(dir.display().to_string(), |n| {
+                        n.to_string_lossy().into_owned()
+                    });
+                    let label = if twins > 1 {
+                        format!("{label} ({name})")
+                    } else {
+                        label.clone()
+                    };
+                    (label, c.clone())
+                })
+                .collect();
             let out = out.unwrap_or_else(|| runs[0].clone());
             std::fs::create_dir_all(&out)?;
             for metric in &metrics {
@@ -792,7 +849,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             resume,
             restarts: launcher::processes::RestartPolicy::default(),
         };
-        let report = run_processes(&dir, &options, &STOP, |p| reporter.report(p))?;
+        let report = run_processes(&dir, &options, &STOP, |r| match r {
+            launcher::processes::Report::Progress(p) => reporter.report(p),
+            launcher::processes::Report::Line(line) => reporter.line(line),
+        })?;
         reporter.finish();
         if STOP.load(Ordering::Relaxed) {
             return Err(stopped_run(&dir, &resume_hint));

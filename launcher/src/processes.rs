@@ -189,15 +189,24 @@ fn terminate(child: &Child) {
     }
 }
 
+/// What a run of processes has to say while it runs.
+pub enum Report<'a> {
+    /// The learner finished an iteration.
+    Progress(&'a ProgressLine),
+    /// A line for the user: the learner's own, or the supervisor's (an actor restarted).
+    Line(&'a str),
+}
+
 /// Runs the learner and the actor processes for the run in `dir` (which holds the resolved
-/// `config.toml`), calling `on_progress` for every iteration the learner reports. When
+/// `config.toml`), calling `on_report` for every iteration the learner reports and every
+/// line it or the supervision has for the user (so that a progress bar can keep them apart). When
 /// `stop` turns true (Ctrl-C) the learner is asked to stop (it checkpoints), then the
 /// actors are stopped.
 pub fn run_processes(
     dir: &Path,
     options: &ProcessOptions<'_>,
     stop: &std::sync::atomic::AtomicBool,
-    mut on_progress: impl FnMut(&ProgressLine),
+    mut on_report: impl FnMut(Report<'_>),
 ) -> anyhow::Result<ProcessReport> {
     let run_id = options.run_id;
     let config = dir.join("config.toml");
@@ -251,21 +260,20 @@ pub fn run_processes(
             }
         }
     });
-    let handle =
-        |line: String, on_progress: &mut dyn FnMut(&ProgressLine)| match serde_json::from_str::<
-            ProgressLine,
-        >(&line)
-        {
-            Ok(progress) => on_progress(&progress),
-            Err(_) => say(&line),
-        };
+    let handle = |line: String, on_report: &mut dyn FnMut(Report<'_>)| match serde_json::from_str::<
+        ProgressLine,
+    >(&line)
+    {
+        Ok(progress) => on_report(Report::Progress(&progress)),
+        Err(_) => on_report(Report::Line(&line)),
+    };
     let mut restarts = 0;
     let mut asked_to_stop: Option<Instant> = None;
     let mut all_gone_since: Option<Instant> = None;
     let learner_status = loop {
         // Blocks for the next line or one supervision tick, whichever comes first.
         match lines.recv_timeout(POLL) {
-            Ok(line) => handle(line, &mut on_progress),
+            Ok(line) => handle(line, &mut on_report),
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => std::thread::sleep(POLL),
         }
@@ -309,14 +317,14 @@ pub fn run_processes(
                 let policy = options.restarts;
                 match policy.next(&mut a.recent, now) {
                     Some(wait) => {
-                        protocol::tell!(
+                        on_report(Report::Line(&format!(
                             "actor {} exited ({status}); restarting it in {:.1} s ({} of {} within {} s)",
                             a.id,
                             wait.as_secs_f64(),
                             a.recent.len() + 1,
                             policy.max_in_window,
                             policy.window.as_secs()
-                        );
+                        )));
                         a.restart_at = Some(now + wait);
                     }
                     None => {
@@ -327,7 +335,7 @@ pub fn run_processes(
                             policy.window.as_secs(),
                             dir.join(format!("actor-{}.log", a.id)).display()
                         );
-                        protocol::tell!("{why}; it is not restarted again");
+                        on_report(Report::Line(&format!("{why}; it is not restarted again")));
                         a.gave_up = Some(why);
                         a.finished = true;
                     }
@@ -361,7 +369,7 @@ pub fn run_processes(
     };
     let _ = reader.join();
     for line in lines.try_iter() {
-        handle(line, &mut on_progress);
+        handle(line, &mut on_report);
     }
     // A learner that finished told the actors to stop; give them a moment, then make sure.
     let deadline = Instant::now()
@@ -385,12 +393,6 @@ pub fn run_processes(
         actor_restarts: restarts,
         actor_pids: pids,
     })
-}
-
-/// Prints a line of the learner's, ignoring a closed stdout.
-fn say(line: &str) {
-    use std::io::Write;
-    let _ = writeln!(std::io::stdout(), "{line}");
 }
 
 #[cfg(test)]

@@ -13,6 +13,25 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use crate::experiment::{Best, Cell, Experiment, MetricSpec, Panels};
 use crate::stats::{Summary, bold_marks, summarize, welch};
 
+/// Okabe and Ito's colour-blind-safe set (yellow left out: too faint on white), then
+/// plotters' 99 for further curves.
+const CURVE_COLORS: [(u8, u8, u8); 7] = [
+    (0, 114, 178),
+    (213, 94, 0),
+    (0, 158, 115),
+    (204, 121, 167),
+    (86, 180, 233),
+    (230, 159, 0),
+    (0, 0, 0),
+];
+
+fn curve_color(i: usize) -> RGBAColor {
+    match CURVE_COLORS.get(i) {
+        Some(&(r, g, b)) => RGBColor(r, g, b).to_rgba(),
+        None => Palette99::pick(i).to_rgba(),
+    }
+}
+
 /// One run's metrics.csv, column by column.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Curves {
@@ -698,7 +717,7 @@ pub fn figure(
             }
         }
         for b in bands {
-            let color = Palette99::pick(b.color).to_rgba();
+            let color = curve_color(b.color);
             let points: Vec<(f64, f64, f64)> = b
                 .mean
                 .iter()

@@ -17,7 +17,7 @@ use learner::metrics::DETERMINISTIC_COLUMNS;
 use protocol::Draw;
 
 use crate::config::RunConfig;
-use crate::processes::{ProcessOptions, RestartPolicy, new_run_id, run_processes};
+use crate::processes::{ProcessOptions, Report, RestartPolicy, new_run_id, run_processes};
 use crate::run::{create_run_dir, train_in_process_until};
 
 /// What a soak does.
@@ -323,8 +323,9 @@ pub fn soak(options: &SoakOptions, stop: &AtomicBool) -> anyhow::Result<SoakRepo
             resume,
             restarts,
         };
-        let report = match run_processes(&hit, &process_options, stop, |p| {
-            progress.store(p.iteration + 1, Ordering::Relaxed);
+        let report = match run_processes(&hit, &process_options, stop, |r| match r {
+            Report::Progress(p) => progress.store(p.iteration + 1, Ordering::Relaxed),
+            Report::Line(line) => protocol::tell!("{line}"),
         }) {
             Ok(report) => report,
             Err(e) => break Err(e),

@@ -34,6 +34,7 @@ use serde::Deserialize;
     about = "The learner process of a COPS run."
 )]
 struct Cli {
+    /// The run (its learner and actors find each other by it: use the id the actors got).
     #[arg(long, value_name = "ID")]
     run_id: String,
     /// The run's config (the `[env]` section, if any, is checked against the actors' spec).
@@ -42,9 +43,11 @@ struct Cli {
     /// Where metrics.csv goes (default `runs/<run-id>`).
     #[arg(long, value_name = "DIR")]
     run_dir: Option<PathBuf>,
-    #[arg(long)]
+    /// Iterations in all (with --resume: the run's new total) [default: the config's].
+    #[arg(long, allow_hyphen_values = true, value_parser = clap::value_parser!(u64).range(1..))]
     iterations: Option<u64>,
-    #[arg(long)]
+    /// The run's seed [default: the config's `run.seed`].
+    #[arg(long, allow_hyphen_values = true)]
     seed: Option<u64>,
     /// At the end every actor is told to stop at once; the learner then waits up to 3 s for
     /// them to leave, or up to 30 s when this is given (the launcher gives its actor count).

@@ -263,3 +263,12 @@ fn rollouts_give_the_same_numbers_whatever_the_thread_count() {
     );
     assert_ne!(one.stdout, other_seed.stdout);
 }
+
+#[test]
+fn help_lists_every_env_id() {
+    let out = actor(&["--help"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    for id in actor::ENV_IDS {
+        assert!(text.contains(id), "actor --help lacks {id}");
+    }
+}

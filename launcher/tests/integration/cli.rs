@@ -1132,6 +1132,9 @@ fn eval_and_plot_read_a_finished_run() {
     );
     assert_svg(&dir.join("rollout-disc_return_mean.svg"));
     assert_svg(&dir.join("policy-entropy.svg"));
+    // The legend names the run by what it is, not by its directory.
+    let svg = std::fs::read_to_string(dir.join("policy-entropy.svg")).unwrap();
+    assert!(svg.contains("fvrs-5-5-full cops-cg seed 2"), "legend");
     assert_usage_error(
         &launcher(&["plot", dir.to_str().unwrap(), "--metric", "nope"]),
         "nope",
@@ -1234,6 +1237,18 @@ fn every_shipped_experiment_runs_at_tiny_scale() {
         }
     }
     std::fs::remove_dir_all(root).unwrap();
+}
+
+#[test]
+fn help_names_every_env_id() {
+    let out = launcher(&["--help"]);
+    let help = String::from_utf8_lossy(&out.stdout).replace(char::is_whitespace, " ");
+    for id in actor::ENV_IDS {
+        assert!(
+            help.split([' ', ',', '.']).any(|word| word == id),
+            "`launcher --help` does not name {id}"
+        );
+    }
 }
 
 #[test]

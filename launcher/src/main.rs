@@ -414,10 +414,12 @@ impl Reporter {
         bar.set_position(p.iteration + 1);
     }
 
-    /// A line above the bar (a bar drawn over by plain output leaves stale copies behind).
-    fn line(&self, line: &str) {
+    /// A line above the bar (a bar drawn over by plain output leaves stale copies behind);
+    /// without a bar, on stdout or (a notice) stderr.
+    fn line(&self, line: &str, notice: bool) {
         match self.bar.get() {
             Some(bar) => bar.println(line),
+            None if notice => protocol::tell!("{line}"),
             None => protocol::say!("{line}"),
         }
     }
@@ -851,7 +853,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         };
         let report = run_processes(&dir, &options, &STOP, |r| match r {
             launcher::processes::Report::Progress(p) => reporter.report(p),
-            launcher::processes::Report::Line(line) => reporter.line(line),
+            launcher::processes::Report::Line(line) => reporter.line(line, false),
+            launcher::processes::Report::Notice(line) => reporter.line(line, true),
         })?;
         reporter.finish();
         if STOP.load(Ordering::Relaxed) {

@@ -193,8 +193,10 @@ fn terminate(child: &Child) {
 pub enum Report<'a> {
     /// The learner finished an iteration.
     Progress(&'a ProgressLine),
-    /// A line for the user: the learner's own, or the supervisor's (an actor restarted).
+    /// A line the learner printed.
     Line(&'a str),
+    /// What the supervision did (an actor restarted, or given up): for stderr.
+    Notice(&'a str),
 }
 
 /// Runs the learner and the actor processes for the run in `dir` (which holds the resolved
@@ -317,7 +319,7 @@ pub fn run_processes(
                 let policy = options.restarts;
                 match policy.next(&mut a.recent, now) {
                     Some(wait) => {
-                        on_report(Report::Line(&format!(
+                        on_report(Report::Notice(&format!(
                             "actor {} exited ({status}); restarting it in {:.1} s ({} of {} within {} s)",
                             a.id,
                             wait.as_secs_f64(),
@@ -335,7 +337,7 @@ pub fn run_processes(
                             policy.window.as_secs(),
                             dir.join(format!("actor-{}.log", a.id)).display()
                         );
-                        on_report(Report::Line(&format!("{why}; it is not restarted again")));
+                        on_report(Report::Notice(&format!("{why}; it is not restarted again")));
                         a.gave_up = Some(why);
                         a.finished = true;
                     }

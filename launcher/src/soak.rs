@@ -325,7 +325,7 @@ pub fn soak(options: &SoakOptions, stop: &AtomicBool) -> anyhow::Result<SoakRepo
         };
         let report = match run_processes(&hit, &process_options, stop, |r| match r {
             Report::Progress(p) => progress.store(p.iteration + 1, Ordering::Relaxed),
-            Report::Line(line) => protocol::tell!("{line}"),
+            Report::Line(line) | Report::Notice(line) => protocol::tell!("{line}"),
         }) {
             Ok(report) => report,
             Err(e) => break Err(e),

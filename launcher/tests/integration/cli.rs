@@ -81,8 +81,7 @@ fn a_run_writes_its_config_and_one_metrics_row_per_iteration() {
         "--run-dir",
         dir.to_str().unwrap(),
     ]);
-    assert_eq!(again.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&again.stderr).contains("already holds a run"));
+    assert_usage_error(&again, "already holds a run");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -82,6 +82,48 @@ pub const BUILTIN_CONFIGS: [(&str, &str); 13] = [
     ),
 ];
 
+/// The FVRS configs as they were under the penalty of -100 (`configs/p100/`), the base of
+/// the experiments made before the configs moved to the thesis' -10: an experiment that says
+/// `base = "p100"` composes its runs from these, so its committed results stay reproducible.
+pub const P100_CONFIGS: [(&str, &str); 6] = [
+    (
+        "fvrs-5-5-full",
+        include_str!("../../configs/p100/fvrs-5-5-full.toml"),
+    ),
+    (
+        "fvrs-5-5-noise",
+        include_str!("../../configs/p100/fvrs-5-5-noise.toml"),
+    ),
+    (
+        "fvrs-5-7-full",
+        include_str!("../../configs/p100/fvrs-5-7-full.toml"),
+    ),
+    (
+        "fvrs-5-7-noise",
+        include_str!("../../configs/p100/fvrs-5-7-noise.toml"),
+    ),
+    (
+        "fvrs-7-8-full",
+        include_str!("../../configs/p100/fvrs-7-8-full.toml"),
+    ),
+    (
+        "fvrs-7-8-noise",
+        include_str!("../../configs/p100/fvrs-7-8-noise.toml"),
+    ),
+];
+
+/// The config of env `env` in the set `base` (`p100`): its origin and text; `None` for an
+/// env the set does not hold (which then takes its built-in config).
+pub fn base_config(base: &str, env: &str) -> Option<(String, &'static str)> {
+    match base {
+        "p100" => P100_CONFIGS
+            .iter()
+            .find(|(id, _)| *id == env)
+            .map(|(id, text)| (format!("configs/p100/{id}.toml"), *text)),
+        _ => None,
+    }
+}
+
 /// The built-in config named `name` (an env id, or e.g. `pocman-cnn`).
 pub fn builtin_config(name: &str) -> Option<&'static str> {
     BUILTIN_CONFIGS

@@ -39,7 +39,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 22] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 26] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -127,6 +127,22 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 22] = [
     (
         "grid-search-p10",
         include_str!("../../configs/experiments/grid-search-p10.toml"),
+    ),
+    (
+        "table-3.1-p100",
+        include_str!("../../configs/experiments/table-3.1-p100.toml"),
+    ),
+    (
+        "table-3.2-p100",
+        include_str!("../../configs/experiments/table-3.2-p100.toml"),
+    ),
+    (
+        "table-3.3-p100",
+        include_str!("../../configs/experiments/table-3.3-p100.toml"),
+    ),
+    (
+        "figure-3.2-p100",
+        include_str!("../../configs/experiments/figure-3.2-p100.toml"),
     ),
 ];
 
@@ -228,6 +244,10 @@ pub struct FigureSpec {
 #[serde(deny_unknown_fields)]
 pub struct Experiment {
     pub title: String,
+    /// The set of base configs the runs compose from instead of `configs/<env>.toml`:
+    /// `"p100"` (`configs/p100/`, the FVRS configs under the penalty of -100).
+    #[serde(default)]
+    pub base: Option<String>,
     pub seeds: u64,
     pub iterations: u64,
     pub envs: Vec<String>,
@@ -320,6 +340,11 @@ impl Experiment {
         let fail = |what: String| Err(ConfigError(format!("{origin}: {what}")));
         if self.seeds == 0 || self.iterations == 0 {
             return fail("`seeds` and `iterations` must be at least 1".into());
+        }
+        if let Some(base) = &self.base
+            && base != "p100"
+        {
+            return fail(format!("`base` `{base}`: the only set is \"p100\""));
         }
         if self.envs.is_empty() || self.algos.is_empty() || self.metrics.is_empty() {
             return fail("`envs`, `algos` and `metrics` must not be empty".into());
@@ -457,6 +482,23 @@ impl Experiment {
     }
 
     /// The overrides of `cell`'s run: the experiment's, then its variant's.
+    /// What `cell` composes from: its env's base config and the experiment's overrides.
+    pub fn overrides(&self, cell: &Cell) -> Result<crate::config::Overrides, ConfigError> {
+        Ok(crate::config::Overrides {
+            env: Some(cell.env.clone()),
+            config_text: self
+                .base
+                .as_deref()
+                .and_then(|b| crate::config::base_config(b, &cell.env))
+                .map(|(origin, text)| (origin, text.to_string())),
+            algo: Some(cell.algo.parse().map_err(ConfigError)?),
+            sets: self.sets_for(cell),
+            seed: Some(cell.seed),
+            iterations: Some(self.iterations),
+            ..Default::default()
+        })
+    }
+
     pub fn sets_for(&self, cell: &Cell) -> Vec<String> {
         let mut sets = self.sets.clone();
         if let Some(v) = self.variants().into_iter().find(|v| v.name == cell.variant) {
@@ -502,12 +544,7 @@ mod tests {
         for (name, _) in BUILTIN_EXPERIMENTS {
             let e = Experiment::load(name).unwrap_or_else(|err| panic!("{name}: {err}"));
             for cell in e.cells(1) {
-                let o = crate::config::Overrides {
-                    env: Some(cell.env.clone()),
-                    algo: Some(cell.algo.parse().unwrap()),
-                    sets: e.sets_for(&cell),
-                    ..Default::default()
-                };
+                let o = e.overrides(&cell).unwrap();
                 crate::config::compose(&o).unwrap_or_else(|err| panic!("{name} {cell:?}: {err}"));
             }
             // Every thesis row is a row of the table.

@@ -77,7 +77,9 @@ enum Tool {
         /// table-3.1, table-3.2, table-3.3, figure-3.2, figure-3.7, grid-search,
         /// grid-floors, spec-choices, cops-longer, sensor-range, rejected-steps, cg-damping,
         /// gd-settings, kappa-noise, pocman-cops, cops-probes, edge-rule, trpo-step,
-        /// trpo-baseline, discount-from, penalty-scale, grid-search-p10, or a file.
+        /// trpo-baseline, discount-from, penalty-scale, grid-search-p10, table-3.1-p100,
+        /// table-3.2-p100, table-3.3-p100, figure-3.2-p100 (those four: the tables under the
+        /// penalty of -100), or a file.
         experiment: String,
         /// Seeds per cell (1..=N) instead of the experiment's.
         #[arg(long)]

@@ -23,7 +23,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::RecvTimeoutError;
 use std::time::Duration;
 
-use crate::config::{Overrides, compose};
+use crate::config::compose;
 use crate::experiment::{Cell, Experiment};
 use crate::report::{self, Curves};
 use std::io::{BufRead, BufReader};
@@ -197,19 +197,10 @@ fn cell_config(
     options: &SweepOptions,
     cell: &Cell,
 ) -> anyhow::Result<toml::Table> {
-    let sets: Vec<String> = experiment
-        .sets_for(cell)
-        .into_iter()
-        .chain(options.sets.iter().cloned())
-        .collect();
-    let config = compose(&Overrides {
-        env: Some(cell.env.clone()),
-        algo: Some(cell.algo.parse().map_err(anyhow::Error::msg)?),
-        iterations: Some(options.iterations),
-        seed: Some(cell.seed),
-        sets,
-        ..Overrides::default()
-    })?;
+    let mut overrides = experiment.overrides(cell)?;
+    overrides.sets.extend(options.sets.iter().cloned());
+    overrides.iterations = Some(options.iterations);
+    let config = compose(&overrides)?;
     Ok(toml::Table::try_from(&config)?)
 }
 

@@ -237,7 +237,14 @@ fn cops_cg_with_the_advantages_flipped_learns_to_do_worse() {
     // true ones.
     let mut falls = Vec::new();
     for seed in 1..=3 {
-        let c = config("fvrs-5-5-full", Algo::CopsCg, 75, seed, &[]);
+        // On the spec's penalty of -100, whose scale the thresholds were measured on.
+        let c = config(
+            "fvrs-5-5-full",
+            Algo::CopsCg,
+            75,
+            seed,
+            &["env.penalty=-100.0"],
+        );
         let mut run = InProcessRun::start(&c, 2).unwrap();
         let mut true_returns = Vec::new();
         for _ in 0..c.run.iterations {
@@ -360,10 +367,11 @@ fn a_run_resumed_from_a_checkpoint_continues_the_same_learning_curve() {
 
 #[test]
 fn vpg_learns_fvrs_5_5_full() {
-    let c = config("fvrs-5-5-full", Algo::Vpg, 100, 1, &[]);
+    let c = config("fvrs-5-5-full", Algo::Vpg, 100, 1, &["env.penalty=-100.0"]);
     let rows = train(&c, 2);
     let first = rows[0].disc_return_mean;
     let last = final_return(&rows);
-    // From about -19 (random) to above -3 in 100 iterations here (seed 1).
+    // On the penalty of -100: from about -19 (random) to above -3 in 100 iterations here
+    // (seed 1).
     assert!(last > first + 10.0, "first {first}, last 10 {last}");
 }

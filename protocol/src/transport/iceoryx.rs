@@ -1526,6 +1526,121 @@ mod tests {
     }
 
     #[test]
+    fn the_wire_layouts_are_as_documented() {
+        use std::mem::{offset_of, size_of};
+        // docs/wire-protocol.md, table by table.
+        assert_eq!(size_of::<WeightsHeader>(), 40);
+        assert_eq!(
+            [
+                offset_of!(WeightsHeader, n_candidates),
+                offset_of!(WeightsHeader, spec_hash),
+                offset_of!(WeightsHeader, policy_version),
+                offset_of!(WeightsHeader, iteration),
+                offset_of!(WeightsHeader, n_params),
+            ],
+            [4, 8, 16, 24, 32]
+        );
+        assert_eq!(size_of::<BatchHeader>(), 120);
+        assert_eq!(
+            [
+                offset_of!(BatchHeader, actor_id),
+                offset_of!(BatchHeader, spec_hash),
+                offset_of!(BatchHeader, policy_version),
+                offset_of!(BatchHeader, iteration),
+                offset_of!(BatchHeader, slot),
+                offset_of!(BatchHeader, input_dim),
+                offset_of!(BatchHeader, n_actions),
+                offset_of!(BatchHeader, reserved),
+                offset_of!(BatchHeader, n_steps),
+                offset_of!(BatchHeader, n_episodes),
+                offset_of!(BatchHeader, offsets),
+            ],
+            [4, 8, 16, 24, 32, 36, 40, 44, 48, 56, 64]
+        );
+        assert_eq!(size_of::<SpecMessage>(), 312);
+        assert_eq!(
+            [
+                offset_of!(SpecMessage, actor_id),
+                offset_of!(SpecMessage, input_dim),
+                offset_of!(SpecMessage, n_actions),
+                offset_of!(SpecMessage, discount),
+                offset_of!(SpecMessage, horizon),
+                offset_of!(SpecMessage, reward_scale),
+                offset_of!(SpecMessage, id_len),
+                offset_of!(SpecMessage, options_len),
+                offset_of!(SpecMessage, id),
+                offset_of!(SpecMessage, options),
+            ],
+            [4, 8, 16, 24, 32, 40, 48, 52, 56, 120]
+        );
+        assert_eq!(size_of::<DescriptionHeader>(), 16);
+        assert_eq!(
+            [
+                offset_of!(DescriptionHeader, status),
+                offset_of!(DescriptionHeader, spec_hash)
+            ],
+            [4, 8]
+        );
+        assert_eq!(size_of::<WorkRequestMessage>(), 16);
+        assert_eq!(offset_of!(WorkRequestMessage, sequence), 8);
+        assert_eq!(size_of::<WorkAnswerMessage>(), 56);
+        assert_eq!(
+            [
+                offset_of!(WorkAnswerMessage, actor_id),
+                offset_of!(WorkAnswerMessage, kind),
+                offset_of!(WorkAnswerMessage, slot),
+                offset_of!(WorkAnswerMessage, iteration),
+                offset_of!(WorkAnswerMessage, policy_version),
+                offset_of!(WorkAnswerMessage, copies),
+                offset_of!(WorkAnswerMessage, steps_per_copy),
+                offset_of!(WorkAnswerMessage, seed),
+                offset_of!(WorkAnswerMessage, candidate_begin),
+                offset_of!(WorkAnswerMessage, candidate_end),
+            ],
+            [4, 8, 12, 16, 24, 32, 36, 40, 48, 52]
+        );
+        // The batch layout: arrays on word boundaries, in the documented order.
+        let shape = BatchShape {
+            meta: BatchMeta::default(),
+            input_dim: 3,
+            n_actions: 2,
+            n_steps: 5,
+            n_episodes: 2,
+        };
+        // inputs 60 bytes -> 8 words, actions 20 -> 3, rewards 3, flags 1 and 1, probs 3.
+        assert_eq!(layout(&shape), ([0, 8, 11, 14, 15, 16, 19], 20));
+        // The description example parses and builds its network.
+        let doc = include_str!("../../../docs/wire-protocol.md");
+        let example = doc
+            .split("```toml\n")
+            .nth(1)
+            .and_then(|rest| rest.split("```").next())
+            .expect("a toml example");
+        let d: RunDescription = toml::from_str(example).unwrap();
+        assert_eq!(d.spec.validate(), Ok(()));
+        crate::Network::new(&d.network, d.spec.input_dim, d.spec.n_actions).unwrap();
+        // The spec hash recipe, followed by hand.
+        let net = crate::Network::new(&d.network, d.spec.input_dim, d.spec.n_actions).unwrap();
+        let mut text = format!(
+            "cops|3|{}|{}|{}|{:?}|{:?}|{:?}|options:{}",
+            d.spec.id,
+            d.spec.input_dim,
+            d.spec.n_actions,
+            d.spec.discount,
+            d.spec.horizon,
+            d.spec.reward_scale,
+            d.spec.options
+        );
+        for b in net.blocks() {
+            text.push_str(&format!("|{}@{}:{:?}", b.name, b.offset, b.shape));
+        }
+        let fnv = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, c| {
+            (h ^ u64::from(c)).wrapping_mul(0x100_0000_01b3)
+        });
+        assert_eq!(fnv, crate::spec_hash(&d.spec, &net));
+    }
+
+    #[test]
     fn no_wait_is_shorter_than_iceoryx2_can_time() {
         let now = Instant::now();
         // 400 ns left: iceoryx2 would set a socket timeout of 0 us, which blocks for ever.

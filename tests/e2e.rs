@@ -63,7 +63,7 @@ fn a_custom_env_without_an_actor_command_is_refused() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("--actor-cmd"));
 }
 
-/// The deterministic columns (algorithms.md Section 7) of a run's metrics.csv, row by row.
+/// The deterministic columns (docs/algorithms.md Section 7) of a run's metrics.csv, row by row.
 fn deterministic(dir: &std::path::Path) -> Vec<String> {
     std::fs::read_to_string(dir.join("metrics.csv"))
         .unwrap()
@@ -197,8 +197,10 @@ fn finished_sweep_runs_are_not_ignored_by_git_and_their_work_folders_are() {
             .and_then(|s| s.code())
     };
     match ignored("results/table-3.1/runs/fvrs-5-5-full__trpo__s1/metrics.csv.gz") {
-        // No git here, or not a checkout: nothing to check.
-        None | Some(128) => {}
+        // No git here, or not a checkout: nothing to check, and the log says so.
+        None | Some(128) => {
+            eprintln!("skipped: `git check-ignore` is unavailable here (no git, or not a checkout)")
+        }
         Some(code) => {
             assert_eq!(code, 1, "finished runs are ignored by git");
             assert_eq!(

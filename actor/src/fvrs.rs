@@ -1,5 +1,5 @@
 //! FieldVisionRockSample FVRS(n, k) (Ross, Pineau, Paquet & Chaib-draa 2008;
-//! environments.md Section 2).
+//! docs/environments.md Section 2).
 //!
 //! RockSample without Check actions: after every action the robot reads all k rocks at once
 //! from its new cell, each bit right with probability `(1 + 2^(-d_i/d0)) / 2`, independently.

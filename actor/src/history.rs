@@ -1,6 +1,6 @@
 //! A fixed-capacity history of the last `H` observations, newest first.
 //!
-//! The policy inputs of FVRS-noise, RockSample and Pocman (environments.md Sections 2.1, 3.9
+//! The policy inputs of FVRS-noise, RockSample and Pocman (docs/environments.md Sections 2.1, 3.9
 //! and 4.1) are stacks of the last `H` observation rows, newest first, zero where no
 //! observation has been made yet. The ring never allocates after construction.
 

@@ -3,7 +3,7 @@
 //! * [`Env`] is the interface every simulator implements, built-in or a user's own; its
 //!   module doc holds the environment loop in pseudo-code.
 //! * [`pocman`], [`rocksample`] and [`fvrs`] are the simulators of
-//!   the project's environment spec (README, "Environments"), each with its policy-input encoder.
+//!   the project's environment spec (docs/environments.md), each with its policy-input encoder.
 //! * [`registry`] maps environment ids and options to simulators.
 //! * [`VecEnv`] steps many copies in lockstep for a batched forward pass.
 //! * [`rollout`] runs the weight-free baseline policies behind `actor rollout`.

@@ -1,5 +1,5 @@
 //! Pocman (Silver & Veness 2010) on the full 17 x 19 maze, exactly as POMCP 1.0's
-//! `pocman.cpp` plays it, quirks included (environments.md Section 3).
+//! `pocman.cpp` plays it, quirks included (docs/environments.md Section 3).
 //!
 //! Pocman sees only 10 bits a step: a ghost in line of sight in each direction, which
 //! directions are open, food within smelling range, a ghost within hearing range. The policy
@@ -50,7 +50,7 @@ pub const N_ACTIONS: usize = 4;
 /// Observation bits.
 pub const OBSERVATION_BITS: usize = 10;
 
-/// Rewards (environments.md Section 3.1).
+/// Rewards (docs/environments.md Section 3.1).
 pub mod reward {
     pub const STEP: f64 = -1.0;
     pub const WALL_BUMP: f64 = -25.0;
@@ -434,7 +434,7 @@ impl Pocman {
         (ax - bx).abs() + (ay - by).abs()
     }
 
-    /// MakeObservations (environments.md Section 3.7).
+    /// MakeObservations (docs/environments.md Section 3.7).
     pub fn make_observation(&self) -> u16 {
         let s = &self.state;
         let m = self.maze;
@@ -498,7 +498,7 @@ impl Pocman {
         (food[y] & centre) | below | above != 0
     }
 
-    /// MoveGhost (environments.md Section 3.6).
+    /// MoveGhost (docs/environments.md Section 3.6).
     pub fn move_ghost(&mut self, g: usize, rng: &mut EnvRng) {
         if self.manhattan(self.state.pocman, self.state.ghosts[g]) < GHOST_RANGE {
             if self.state.power_steps > 0 {
@@ -610,7 +610,8 @@ impl Env for Pocman {
                 hit = Some(g);
             }
             self.move_ghost(g, rng);
-            // Only the last colliding ghost counts; a swap of cells is no collision.
+            // Only the last colliding ghost counts. A swap of cells collides: the test
+            // before the move saw pocman on the ghost's cell (docs/environments.md 3.5).
             if self.state.ghosts[g] == self.state.pocman {
                 hit = Some(g);
             }
@@ -891,7 +892,7 @@ mod tests {
     fn swapping_cells_is_a_collision_because_pocman_is_checked_before_each_ghost_moves() {
         // The spec's step order checks `ghost == pocman` before every ghost's move, so
         // pocman walking onto a ghost's cell collides whatever that ghost then does: a swap
-        // of cells is never a pass. (environments.md Section 3.5's quirk list says a swap
+        // of cells is never a pass. (docs/environments.md Section 3.5's quirk list says a swap
         // does not collide; its own pseudo-code, the reference's, says it does.)
         let mut rng = rng();
         for _ in 0..200 {

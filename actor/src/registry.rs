@@ -33,7 +33,7 @@ pub const ENV_IDS: [&str; 12] = [
 ];
 
 /// The `[env]` section: an id and the options the spec names. An option left out takes the
-/// environment's default (thesis Tables B.1, B.2 and environments.md Section 4.1).
+/// environment's default (thesis Tables B.1, B.2 and docs/environments.md Section 4.1).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EnvConfig {
@@ -175,7 +175,7 @@ fn parse_id(id: &str) -> Option<Family> {
     }
 }
 
-/// Thesis Table B.1 horizons (FVRS) and environments.md Section 4.1 (RockSample).
+/// Thesis Table B.1 horizons (FVRS) and docs/environments.md Section 4.1 (RockSample).
 fn rock_horizon(n: usize, k: usize) -> u32 {
     match (n, k) {
         (4, 4) | (5, 5) => 25,
@@ -185,7 +185,7 @@ fn rock_horizon(n: usize, k: usize) -> u32 {
     }
 }
 
-/// RockSample's sensor half-efficiency distance (environments.md Section 1.3).
+/// RockSample's sensor half-efficiency distance (docs/environments.md Section 1.3).
 pub const ROCKSAMPLE_HALF_EFFICIENCY_DISTANCE: f64 = 20.0;
 /// The discount of RockSample and FVRS.
 pub const ROCK_DISCOUNT: f64 = 0.95;
@@ -197,7 +197,7 @@ pub const DEFAULT_HISTORY_LENGTH: usize = 15;
 pub const POCMAN_HORIZON: u32 = 400;
 pub const POCMAN_DISCOUNT: f64 = 0.99;
 
-/// FVRS's half-efficiency distance: a quarter of the grid diagonal (environments.md 2).
+/// FVRS's half-efficiency distance: a quarter of the grid diagonal (docs/environments.md Section 2).
 pub fn fvrs_half_efficiency_distance(n: usize) -> f64 {
     (n as f64 - 1.0) * std::f64::consts::SQRT_2 / 4.0
 }

@@ -1,5 +1,5 @@
 //! The grid, rocks, moves and sensor shared by RockSample and FieldVisionRockSample
-//! (environments.md Sections 1 and 2).
+//! (docs/environments.md Sections 1 and 2).
 //!
 //! Both environments put a robot on an `n x n` grid with `k` rocks of unknown type; they
 //! differ only in how the robot senses the rocks (one Check action per rock, or a noisy
@@ -9,7 +9,7 @@
 use protocol::Chance;
 use serde::{Deserialize, Serialize};
 
-/// Rewards in standard units (environments.md Section 1.2); the env multiplies them by its
+/// Rewards in standard units (docs/environments.md Section 1.2); the env multiplies them by its
 /// `reward_scale` before they leave the actor.
 pub mod reward {
     /// East from the last column: the robot leaves the grid, episode over.
@@ -56,7 +56,7 @@ pub struct Layout {
 /// A cell (x, y).
 type Xy = (usize, usize);
 
-/// The layouts of environments.md Section 1.1, as `(n, k, start, rocks)`.
+/// The layouts of docs/environments.md Section 1.1, as `(n, k, start, rocks)`.
 const LAYOUTS: [(usize, usize, Xy, &[Xy]); 5] = [
     (4, 4, (0, 2), &[(3, 1), (2, 1), (1, 3), (1, 0)]),
     (5, 5, (0, 2), &[(2, 4), (0, 4), (3, 3), (2, 2), (4, 1)]),
@@ -120,7 +120,7 @@ impl Layout {
 }
 
 /// Sensor accuracy `P(reading = true type) = (1 + 2^(-d / d0)) / 2` at Euclidean distance `d`
-/// (environments.md Section 1.3), with `d0` the half-efficiency distance.
+/// (docs/environments.md Section 1.3), with `d0` the half-efficiency distance.
 pub fn sensor_accuracy(distance: f64, half_efficiency_distance: f64) -> f64 {
     (1.0 + (-distance / half_efficiency_distance).exp2()) / 2.0
 }
@@ -289,7 +289,7 @@ impl RockGrid {
         }
     }
 
-    /// POMCP's legal moves and Sample (environments.md Section 3.10): N, S, W only inside the
+    /// POMCP's legal moves and Sample (docs/environments.md Section 3.10): N, S, W only inside the
     /// grid, E always, Sample only on an uncollected rock. Writes `legal[0..5]`.
     pub fn legal_moves(&self, s: &RockState, legal: &mut [bool]) {
         let n = self.n();

@@ -1,4 +1,4 @@
-//! RockSample(n, k) (Smith & Simmons 2004; environments.md Sections 1 and 4.1).
+//! RockSample(n, k) (Smith & Simmons 2004; docs/environments.md Sections 1 and 4.1).
 //!
 //! Actions N, E, S, W, Sample and Check(i) for each rock. Only Check returns an informative
 //! observation: a noisy reading of one rock whose accuracy decays with distance. The policy

@@ -1,7 +1,7 @@
 //! Baseline policies and the statistics of their episodes.
 //!
 //! `actor rollout` answers "what does this environment pay a trivial policy?", the first
-//! sanity check of any simulator (environments.md Section 3.11 gives Pocman's figures). The
+//! sanity check of any simulator (docs/environments.md Section 3.11 gives Pocman's figures). The
 //! episodes run in blocks through [`VecEnv`], in parallel over both cores; episode `i` draws
 //! from the streams at `(seed, i)` only and the statistics are summed in episode order, so
 //! the numbers are the same whatever the thread count.

@@ -1,4 +1,4 @@
-//! Sampling one slot of an iteration (architecture.md Section 4).
+//! Sampling one slot of an iteration (docs/design.md Section 4).
 //!
 //! Slot j of iteration K steps `copies` environment copies in lockstep; copy c draws its
 //! dynamics from the stream at `(seed, K, j, c, 0)` and its actions from `(seed, K, j, c, 1)`,

@@ -1,4 +1,4 @@
-//! Baselines subtracted from the Monte-Carlo returns (algorithms.md Section 2).
+//! Baselines subtracted from the Monte-Carlo returns (docs/algorithms.md Section 2).
 //!
 //! * `none`: the returns themselves (the centring still acts as a constant baseline).
 //! * `linear`: rllab's LinearFeatureBaseline, ridge regression on

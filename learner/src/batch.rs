@@ -1,5 +1,5 @@
 //! An iteration's batch: the slot batches joined in slot order, returns, and the rollout
-//! statistics (algorithms.md Section 2; architecture.md Section 4).
+//! statistics (docs/algorithms.md Section 2; docs/design.md Section 4).
 
 use protocol::SlotBatchView;
 

@@ -1,5 +1,5 @@
 //! Checkpoints: the learner's whole state on disk, so that a run resumed from one continues
-//! the same learning curve (architecture.md Sections 5-6).
+//! the same learning curve (docs/design.md Sections 5-6).
 //!
 //! `checkpoints/iter-000010.safetensors` holds the numbers: the parameters exactly as the
 //! learner keeps them (`learner.params`, f64), the same per layer as f32 tensors named after

@@ -1,4 +1,4 @@
-//! The learner's config sections: `[algorithm]` and `[sampling]` (algorithms.md key names).
+//! The learner's config sections: `[algorithm]` and `[sampling]` (docs/algorithms.md key names).
 
 use serde::{Deserialize, Serialize};
 
@@ -97,7 +97,7 @@ impl std::str::FromStr for Algo {
     }
 }
 
-/// The learned baseline subtracted from the returns (algorithms.md Section 2).
+/// The learned baseline subtracted from the returns (docs/algorithms.md Section 2).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BaselineKind {
@@ -111,7 +111,7 @@ pub enum BaselineKind {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BaselineFit {
-    /// The current batch, then predicted on it (algorithms.md Section 2's decision).
+    /// The current batch, then predicted on it (docs/algorithms.md Section 2's decision).
     #[default]
     Current,
     /// The previous batch: predict with the v fitted last iteration, then fit on this one.
@@ -132,7 +132,7 @@ pub enum LineSearch {
     /// `Beta`, and when every one of its candidates fails (theta's closed form alone can
     /// break the KL bound once omega shrinks a peaked policy), `Joint` from s = 0.8 down
     /// instead of a rejected step. Not in the spec: it breaks the streaks of rejected steps
-    /// that `Beta` runs into (README, "Results").
+    /// that `Beta` runs into (docs/findings.md).
     #[serde(rename = "beta-joint")]
     BetaJoint,
     /// The COPOS code's whole rule (`eta_search` in the authors' trpo_mpi fork): 10
@@ -161,7 +161,7 @@ pub enum DualStart {
 /// The cold start of COPS' dual: the COPOS code's (eta, omega).
 pub const DUAL_COLD_START: (f64, f64) = (1.0, 0.5);
 
-/// How COPS-CG keeps eta from collapsing (algorithms.md Section 3, "eta at its lower bound").
+/// How COPS-CG keeps eta from collapsing (docs/algorithms.md Section 3.4).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum EtaFloor {
@@ -181,7 +181,7 @@ pub enum EtaFloor {
     Q,
 }
 
-/// Where the Monte-Carlo return's discount starts (algorithms.md Section 2).
+/// Where the Monte-Carlo return's discount starts (docs/algorithms.md Section 2).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DiscountFrom {
@@ -291,7 +291,7 @@ impl Default for AlgorithmConfig {
     }
 }
 
-/// `[sampling]`: how an iteration's batch is cut into slots (architecture.md Section 4).
+/// `[sampling]`: how an iteration's batch is cut into slots (docs/design.md Section 4).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SamplingConfig {
@@ -450,7 +450,7 @@ impl SamplingConfig {
     }
 }
 
-/// `[checkpoint]`: how often the learner saves its whole state (architecture.md Section 5).
+/// `[checkpoint]`: how often the learner saves its whole state (docs/design.md Section 5).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CheckpointConfig {

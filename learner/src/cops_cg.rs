@@ -1,4 +1,4 @@
-//! COPS, conjugate-gradient variant (thesis Algorithm 2; algorithms.md Section 3).
+//! COPS, conjugate-gradient variant (thesis Algorithm 2; docs/algorithms.md Section 3).
 //!
 //! Read next to the thesis:
 //! 1. the policy gradient g of the surrogate;

@@ -1,4 +1,4 @@
-//! COPS, gradient-descent variant (thesis Algorithm 1; algorithms.md Section 4): instead of
+//! COPS, gradient-descent variant (thesis Algorithm 1; docs/algorithms.md Section 4): instead of
 //! `w = (F + lambda I)^{-1} g`, fit the compatible approximation
 //! `Ftilde_{w,v}(x, a) = (J(x) w)_a + p(x) . (J(x) v)` to the advantages by least squares with
 //! L2 `lambda_reg (|w|^2 + |v|^2)`, with Adam (batch 32, lr 1e-3, 4710 steps, thesis

@@ -1,4 +1,4 @@
-//! The COPS dual (algorithms.md Section 3 step 4; thesis Appendix C, equation C.14).
+//! The COPS dual (docs/algorithms.md Section 3.3; thesis Appendix C, equation C.14).
 //!
 //! With `l_i(a) = log pi_old(a|x_i)`, the compatible advantage `F_i(a)`, the KL bound
 //! epsilon and the entropy-loss bound kappa, minimise over eta > 0, omega >= 0

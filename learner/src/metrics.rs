@@ -1,4 +1,4 @@
-//! The metrics row written every iteration, and `metrics.csv` (algorithms.md Section 7).
+//! The metrics row written every iteration, and `metrics.csv` (docs/algorithms.md Section 7).
 //!
 //! Deterministic columns are bit-identical for a seed whatever the number of actors;
 //! diagnostic columns (timings, fault counters) are not. Floats are written in Rust's

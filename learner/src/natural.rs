@@ -1,4 +1,4 @@
-//! The natural-gradient machinery COPS-CG, TRPO and TNPG share (algorithms.md Section 1):
+//! The natural-gradient machinery COPS-CG, TRPO and TNPG share (docs/algorithms.md Section 1):
 //! the policy gradient, the exact Fisher-vector product, conjugate gradient, and the
 //! evaluation of a candidate step (surrogate, KL, entropy) on the batch.
 //!

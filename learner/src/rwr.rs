@@ -1,4 +1,4 @@
-//! Reward-weighted regression as rllab's episodic RWR runs it (algorithms.md Section 5):
+//! Reward-weighted regression as rllab's episodic RWR runs it (docs/algorithms.md Section 5):
 //! weights `A - min(A) + 1e-8` of the centred advantages, then 20 L-BFGS iterations that
 //! maximise the weighted log-likelihood `mean_i w_i log pi(a_i|x_i)`, starting from the
 //! current parameters. L-BFGS with the More-Thuente line search comes from `argmin`.

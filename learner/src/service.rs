@@ -1,5 +1,5 @@
 //! The learner's side of the work exchange: hand out an iteration's slots, collect and check
-//! the batches, re-queue what fails (architecture.md Sections 3-5). Generic over the
+//! the batches, re-queue what fails (docs/design.md Sections 3-5). Generic over the
 //! transport, so the in-process mode and the multi-process mode run the same code.
 
 use std::collections::{HashMap, VecDeque};

@@ -1,5 +1,5 @@
 //! TRPO, TRPO with augmented entropy, and TNPG, as rllab and OpenAI baselines do them
-//! (algorithms.md Section 5). They share the natural direction `w = (F + lambda I)^{-1} g`
+//! (docs/algorithms.md Section 5). They share the natural direction `w = (F + lambda I)^{-1} g`
 //! and the full step `sqrt(2 delta / (w^T F w + 1e-8)) w`; they differ in the objective
 //! (the entropy bonus) and in how the step is accepted (a backtracking search, or one trial).
 

@@ -1,4 +1,4 @@
-//! VPG / REINFORCE as rllab runs it (algorithms.md Section 5): one Adam step per iteration
+//! VPG / REINFORCE as rllab runs it (docs/algorithms.md Section 5): one Adam step per iteration
 //! on `-mean(log pi(a|x) A)`. Adam's moments and step count carry over from iteration to
 //! iteration, so they are learner state (and go into checkpoints).
 

@@ -1,6 +1,6 @@
 //! Random streams derived from a path of integers.
 //!
-//! Determinism across actor counts (architecture.md Section 4) rests on one rule: the random
+//! Determinism across actor counts (docs/design.md Section 4) rests on one rule: the random
 //! numbers an environment copy consumes depend only on *where* it sits in the run, the path
 //! `(run_seed, iteration, slot, copy, purpose)`, never on which process or thread steps it.
 //! [`stream_rng`] turns such a path into an independent PCG64 stream.

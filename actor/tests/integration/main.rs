@@ -2,7 +2,7 @@
 //!
 //! * `cli`: the real `actor` binary, its outputs and its exit codes.
 //! * `properties`: random action sequences on every environment.
-//! * `statistics`: Pocman's baseline returns against environments.md Section 3.11.
+//! * `statistics`: Pocman's baseline returns against docs/environments.md Section 3.11.
 
 mod cli;
 mod pocman_reference;

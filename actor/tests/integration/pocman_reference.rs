@@ -1,4 +1,4 @@
-//! A second, deliberately plain Pocman written straight from environments.md Section 3: the
+//! A second, deliberately plain Pocman written straight from docs/environments.md Section 3: the
 //! maze as text, coordinates instead of lookup tables, every rule spelled out in the order of
 //! the spec's pseudo-code. Stepped in lockstep with `actor::pocman` from the same random
 //! stream, it must agree on every state, observation and reward; that checks the tables

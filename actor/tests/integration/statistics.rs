@@ -1,4 +1,4 @@
-//! Pocman under the baseline policies against environments.md Section 3.11 (an independent
+//! Pocman under the baseline policies against docs/environments.md Section 3.11 (an independent
 //! C++ implementation of the same spec, 200 000 episodes each).
 
 use actor::rollout::{BaselinePolicy, RolloutReport};

@@ -1329,7 +1329,7 @@ fn reproduce_only_runs_the_picked_cells_and_names_a_bad_pick() {
 
 #[test]
 fn two_short_soaks_at_once_end_identical_to_their_undisturbed_runs_and_leave_nothing() {
-    // The short form of `launcher soak` (the README reports a full one): about 10 actor
+    // The short form of `launcher soak` (docs/testing.md reports a full one): about 10 actor
     // kills, a learner kill and a resume, a stop; two at once must not disturb each other.
     let soaks: Vec<_> = [(1, "fvrs-5-5-full"), (2, "fvrs-5-5-noise")]
         .into_iter()

@@ -160,7 +160,7 @@ const EAST: f64 = 0.81;
 
 #[test]
 fn cops_cg_learns_fvrs_5_5_full_beyond_the_east_policy() {
-    // 300 of Table 3.1's 600 iterations: COPS-CG starts slowly (README, "Results"), and by
+    // 300 of Table 3.1's 600 iterations: COPS-CG starts slowly (docs/findings.md), and by
     // 300 its seeds 1-3 are at 1.35-1.63 in Table 3.1's runs, well past the East policy.
     let finals: Vec<f64> = (1..=3)
         .map(|seed| {
@@ -271,7 +271,7 @@ fn cops_cg_with_the_advantages_flipped_learns_to_do_worse() {
 
 #[test]
 fn with_a_wide_kl_bound_the_eta_floor_keeps_cops_learning_where_the_literal_rule_stalls() {
-    // algorithms.md Section 3: with kl_bound = 0.02 the dual's eta reaches its lower bound,
+    // docs/algorithms.md Section 3.4: with kl_bound = 0.02 the dual's eta reaches its lower bound,
     // w_beta / eta explodes, only theta-only steps pass and push the policy back to uniform.
     // The scenario is the spec's, at its kappa 0.005 (pinned: the config's value is the grid
     // search's winner, 0.007, with which the literal rule limps along instead of stalling).

@@ -1,4 +1,4 @@
-//! The cross-entropy method as rllab's `CEM` runs it (algorithms.md Section 5): a diagonal
+//! The cross-entropy method as rllab's `CEM` runs it (docs/algorithms.md Section 5): a diagonal
 //! Gaussian over the parameters; each generation samples `n_samples` candidates with the
 //! std widened by an extra std that decays linearly to 0, keeps the best `elite_frac`, and
 //! refits mean and std (population std) to them. Fitness is maximised.

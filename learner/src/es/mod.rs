@@ -1,5 +1,5 @@
 //! Evolution strategies as ask/tell optimisers over the flat parameter vector: CEM and
-//! CMA-ES (algorithms.md Section 5). Pure: the candidates of generation K come from a
+//! CMA-ES (docs/algorithms.md Section 5). Pure: the candidates of generation K come from a
 //! stream the caller seeds, so a generation can be asked again after a resume, and the
 //! whole state is plain data a checkpoint can hold.
 

@@ -2,7 +2,7 @@
 //!
 //! A policy is `pi(a|x) = softmax_a(z(x))` with logits `z(x) = h_beta(x) theta`: a body of
 //! tanh layers with parameters beta ends in features `h_beta(x)`, and an output layer
-//! `theta` without bias maps them to one logit per action (algorithms.md Section 1). COPS
+//! `theta` without bias maps them to one logit per action (docs/algorithms.md Section 1). COPS
 //! updates theta and beta by different rules, so the flat parameter vector keeps theta as its
 //! last block ([`Network::theta_range`]).
 //!
@@ -15,7 +15,7 @@
 //! Two ways to evaluate it:
 //! * [`Network::probabilities`], one state at a time with a fixed summation order, for the
 //!   actors: a state's probabilities are bit-identical whatever batch it comes in
-//!   (architecture.md Section 4), so an action never depends on which copies ran beside it.
+//!   (docs/design.md Section 4), so an action never depends on which copies ran beside it.
 //! * [`Network::forward`], [`Forward::jvp`] and [`Forward::vjp`], batched on faer matrix
 //!   products for the learner. Batches are cut into fixed chunks of [`CHUNK`] states, each
 //!   chunk computed sequentially and reductions summed in chunk order, so the results do not

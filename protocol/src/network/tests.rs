@@ -41,7 +41,7 @@ fn parameter_counts_match_the_thesis() {
     let cnn = NetworkConfig::Cnn(CnnConfig::default());
     assert_eq!(Network::new(&mlp, 210, 4).unwrap().n_params(), 7380);
     assert_eq!(Network::new(&cnn, 210, 4).unwrap().n_params(), 18820);
-    // environments.md Section 4: the FVRS MLPs.
+    // docs/environments.md Section 4: the FVRS MLPs.
     for (input_dim, params) in [
         (15, 1560),
         (85, 3660),

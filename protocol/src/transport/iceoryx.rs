@@ -1,4 +1,4 @@
-//! Both transport ends over iceoryx2 0.10 shared memory (architecture.md Section 3).
+//! Both transport ends over iceoryx2 0.10 shared memory (docs/design.md Section 3).
 //!
 //! Every service of a run lives under the iceoryx2 prefix `cops_<run_id>_`, and every service
 //! is created by [`open_services`] with explicit limits (iceoryx2's defaults are too small).

@@ -1,6 +1,6 @@
 //! How actors and the learner talk: work, weights, batches.
 //!
-//! The exchange is pull-based (architecture.md Section 3): an actor asks for work, the
+//! The exchange is pull-based (docs/design.md Section 3): an actor asks for work, the
 //! learner answers with a slot to sample (or "wait", or "shutdown"), the actor fetches the
 //! weights of the version the answer names, samples, and sends the batch. A crashed or slow
 //! actor needs no special case: its slot simply goes back to the queue.

@@ -11,6 +11,8 @@
 //! * [`experiment`], [`sweep`]: experiments as files and `launcher reproduce`.
 //! * [`report`], [`stats`]: tables with the thesis' marking (Welch's t-test) and SVG curves.
 //! * [`eval`], [`trace`]: a checkpoint's policy on fresh episodes; its Pocman paths drawn.
+//! * [`verify`]: a finished run re-run from its own config, its metrics compared.
+//! * [`soak`]: a run under faults against the same run undisturbed.
 
 pub mod config;
 pub mod eval;
@@ -22,3 +24,4 @@ pub mod soak;
 pub mod stats;
 pub mod sweep;
 pub mod trace;
+pub mod verify;

@@ -170,6 +170,17 @@ enum Tool {
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
     },
+    /// Re-runs finished runs from their own config.toml (in one process) and compares their
+    /// deterministic metrics with the recorded ones, value for value. Exit 0 when every run
+    /// is identical, 1 otherwise.
+    Verify {
+        /// Finished run directories (each holds config.toml and metrics.csv or .csv.gz).
+        #[arg(required = true, value_name = "RUN_DIR")]
+        runs: Vec<PathBuf>,
+        /// Iterations to re-run and compare [default: all that each run recorded].
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        iterations: Option<u64>,
+    },
     /// The newest checkpoint's stochastic policy on fresh episodes: mean +- stderr (a
     /// sweep's finished run: its kept policy.safetensors); `--greedy`: its most probable
     /// actions.
@@ -682,6 +693,24 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             let report = launcher::soak::soak(&options, &STOP)?;
             protocol::say!("{}", report.summary(&options));
             anyhow::ensure!(report.passed(), "the soak failed: see {}", out.display());
+            Ok(())
+        }
+        Tool::Verify { runs, iterations } => {
+            let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+            let mut differ = 0;
+            for (i, run) in runs.iter().enumerate() {
+                let scratch =
+                    std::env::temp_dir().join(format!("cops-verify-{}-{i}", std::process::id()));
+                let verdict = launcher::verify::verify(run, iterations, &scratch, threads, &STOP);
+                let _ = std::fs::remove_dir_all(&scratch);
+                if STOP.load(Ordering::Relaxed) {
+                    return Err(Stopped { done: None }.into());
+                }
+                let verdict = verdict?;
+                differ += usize::from(verdict.difference.is_some());
+                protocol::say!("{}", verdict.summary());
+            }
+            anyhow::ensure!(differ == 0, "{differ} of {} runs differ", runs.len());
             Ok(())
         }
         Tool::Eval {

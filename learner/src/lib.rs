@@ -5,6 +5,8 @@
 //! * [`cops_cg`], [`cops_gd`], [`trpo`], [`vpg`], [`rwr`]: the updates (TRPO, TRPO+entropy
 //!   and TNPG share one file); [`es`]: CEM and CMA-ES.
 //! * [`natural`]: policy gradient, Fisher-vector product, conjugate gradient, evaluation.
+//! * [`trust_region`]: the full natural step's size and the backtracking search that
+//!   COPS-CG, TRPO and TNPG share.
 //! * [`dual`]: the COPS dual over (eta, omega) with its analytic gradient and Hessian.
 //! * [`batch`], [`baseline`]: returns, the three baselines, advantage centring.
 //! * [`metrics`]: the metrics row and `metrics.csv`.
@@ -29,6 +31,7 @@ pub mod rwr;
 pub mod service;
 pub mod session;
 pub mod trpo;
+pub mod trust_region;
 pub mod update;
 pub mod vpg;
 

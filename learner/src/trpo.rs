@@ -4,9 +4,8 @@
 //! (the entropy bonus) and in how the step is accepted (a backtracking search, or one trial).
 
 use crate::config::{Algo, AlgorithmConfig};
-use crate::natural::{
-    dot, entropy_gradient, fisher_vector_product, natural_direction, score_gradient,
-};
+use crate::natural::{entropy_gradient, natural_direction, score_gradient};
+use crate::trust_region::{FullStep, backtrack, scales};
 use crate::update::{UpdateInput, UpdateOutcome};
 
 /// One TRPO / TRPO+entropy / TNPG step. `entropy_old` is the old policy's mean entropy.
@@ -30,8 +29,7 @@ pub fn step(
     let damping = config.cg_damping;
     let cg = natural_direction(input.forward, &g, damping, config.cg_iters);
     let w = cg.x;
-    let fw = fisher_vector_product(input.forward, &w, damping);
-    let mut scale = (2.0 * config.kl_bound / (dot(&w, &fw) + 1e-8)).sqrt();
+    let mut scale = FullStep::new(input.forward, &w, damping, config.kl_bound).scale();
     if scale.is_nan() {
         scale = 1.0;
     }
@@ -40,42 +38,39 @@ pub fn step(
     }
     let objective_old = input.advantages.iter().sum::<f64>() / input.advantages.len() as f64
         + entcoeff * entropy_old;
+    // TNPG tries the full step alone.
     let tries = match config.algo {
         Algo::Tnpg => 1,
         _ => config.line_search_max_tries,
     };
-    let mut any_finite = false;
-    for k in 0..tries {
-        let s = config.line_search_ratio.powi(k as i32);
-        let candidate: Vec<f64> = input
+    let candidates = scales(config.line_search_ratio, tries).map(|s| {
+        let params = input
             .params
             .iter()
             .zip(&w)
             .map(|(p, d)| p + s * scale * d)
             .collect();
-        let e = input.evaluate(&candidate);
-        if !e.finite {
-            continue;
-        }
-        any_finite = true;
+        (s, params)
+    });
+    let keep_any = config.algo == Algo::Tnpg && config.accept_violation;
+    let search = backtrack(input, candidates, |e| {
         let objective = e.surrogate + entcoeff * e.entropy;
-        let accepted = (objective > objective_old && e.kl <= config.kl_bound)
-            || (config.algo == Algo::Tnpg && config.accept_violation);
-        if accepted {
-            return UpdateOutcome {
-                params: Some(candidate),
-                kl: e.kl,
-                kl_dual: f64::NAN,
-                entropy_new: e.entropy,
-                eta: f64::NAN,
-                omega: f64::NAN,
-                step_scale: s,
-                line_search_ok: true,
-                eta_floored: false,
-                cg_residual: cg.residual,
-                non_finite: false,
-            };
-        }
+        (objective > objective_old && e.kl <= config.kl_bound) || keep_any
+    });
+    let Some(accepted) = search.accepted else {
+        return UpdateOutcome::rejected(entropy_old, cg.residual, !search.any_finite);
+    };
+    UpdateOutcome {
+        params: Some(accepted.params),
+        kl: accepted.evaluation.kl,
+        kl_dual: f64::NAN,
+        entropy_new: accepted.evaluation.entropy,
+        eta: f64::NAN,
+        omega: f64::NAN,
+        step_scale: accepted.scale,
+        line_search_ok: true,
+        eta_floored: false,
+        cg_residual: cg.residual,
+        non_finite: false,
     }
-    UpdateOutcome::rejected(entropy_old, cg.residual, !any_finite)
 }

@@ -1374,3 +1374,48 @@ fn two_short_soaks_at_once_end_identical_to_their_undisturbed_runs_and_leave_not
         std::fs::remove_dir_all(out).unwrap();
     }
 }
+
+#[test]
+fn verify_finds_a_run_identical_to_its_record_and_names_a_changed_value() {
+    let dir = tempdir("verify");
+    let out = launcher(&[
+        "--env",
+        "fvrs-5-5-full",
+        "--iterations",
+        "4",
+        "--seed",
+        "3",
+        "--run-dir",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{out:?}");
+    let ok = launcher(&["verify", dir.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&ok.stdout);
+    assert!(ok.status.success(), "{ok:?}");
+    assert!(
+        stdout.contains("4 iterations x 17 deterministic columns identical"),
+        "{stdout}"
+    );
+    // One deterministic value of the last row changed by one unit in the last place.
+    let path = dir.join("metrics.csv");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let header: Vec<&str> = lines[0].split(',').collect();
+    let column = header.iter().position(|h| *h == "policy/entropy").unwrap();
+    let mut values: Vec<String> = lines[4].split(',').map(String::from).collect();
+    let entropy: f64 = values[column].parse().unwrap();
+    values[column] = f64::from_bits(entropy.to_bits() + 1).to_string();
+    lines[4] = values.join(",");
+    std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+    let bad = launcher(&["verify", dir.to_str().unwrap(), "--iterations", "4"]);
+    assert_eq!(bad.status.code(), Some(1), "{bad:?}");
+    let stdout = String::from_utf8_lossy(&bad.stdout);
+    assert!(
+        stdout.contains("differs at iteration 3, `policy/entropy`"),
+        "{stdout}"
+    );
+    // A directory that holds no run is refused on one line.
+    let none = launcher(&["verify", dir.join("nope").to_str().unwrap()]);
+    assert_usage_error(&none, "not a finished run");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -12,6 +12,7 @@ use faer::linalg::solvers::Solve;
 use faer::{Mat, Side};
 use protocol::{Draw, Network, StreamRng};
 
+use crate::adam::Adam;
 use crate::batch::IterationBatch;
 use crate::config::{BaselineFit, BaselineKind};
 
@@ -27,9 +28,6 @@ pub enum Baseline {
 pub const ADAM_BATCH: usize = 32;
 pub const ADAM_LEARNING_RATE: f64 = 1e-3;
 pub const ADAM_STEPS: usize = 4710;
-const ADAM_BETA1: f64 = 0.9;
-const ADAM_BETA2: f64 = 0.999;
-const ADAM_EPSILON: f64 = 1e-8;
 
 impl Baseline {
     pub fn new(kind: BaselineKind, fit: BaselineFit, n_params: usize) -> Self {
@@ -147,15 +145,15 @@ fn fit_compatible(
     rng: &mut StreamRng,
 ) {
     let (a, p) = (net.n_actions(), v.len());
-    let mut m = vec![0.0; p];
-    let mut s = vec![0.0; p];
+    let mut adam = Adam::new(p);
+    let mut g = vec![0.0; p];
     // The network is evaluated once; each minibatch copies its states' activations.
     let whole = net.forward(params, &batch.inputs);
     let mut picked = [0usize; ADAM_BATCH];
     let mut targets = vec![0.0; ADAM_BATCH];
     let mut u = vec![0.0; ADAM_BATCH * a];
     let mut cot = vec![0.0; ADAM_BATCH * a];
-    for step in 1..=ADAM_STEPS {
+    for _ in 0..ADAM_STEPS {
         for b in 0..ADAM_BATCH {
             let i = rng.below(batch.len() as u32) as usize;
             picked[b] = i;
@@ -176,16 +174,10 @@ fn fit_compatible(
             }
         }
         let grad = fwd.vjp(&cot);
-        let (c1, c2) = (
-            1.0 - ADAM_BETA1.powi(step as i32),
-            1.0 - ADAM_BETA2.powi(step as i32),
-        );
         for j in 0..p {
-            let g = grad[j] + 2.0 * l2 * v[j];
-            m[j] = ADAM_BETA1 * m[j] + (1.0 - ADAM_BETA1) * g;
-            s[j] = ADAM_BETA2 * s[j] + (1.0 - ADAM_BETA2) * g * g;
-            v[j] -= ADAM_LEARNING_RATE * (m[j] / c1) / ((s[j] / c2).sqrt() + ADAM_EPSILON);
+            g[j] = grad[j] + 2.0 * l2 * v[j];
         }
+        adam.step(v, &g, -ADAM_LEARNING_RATE);
     }
 }
 

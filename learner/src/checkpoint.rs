@@ -19,13 +19,13 @@ use std::path::{Path, PathBuf};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 
+use crate::adam::Adam;
 use crate::baseline::Baseline;
 use crate::config::BaselineFit;
 use crate::driver::{Learner, LearnerState};
 use crate::es::Strategy;
 use crate::es::cem::{Cem, CemSettings};
 use crate::es::cmaes::{CmaEs, Constants, Covariance};
-use crate::vpg::Adam;
 
 const FORMAT: &str = "cops-checkpoint";
 const FORMAT_VERSION: &str = "1";

@@ -7,6 +7,8 @@
 
 use protocol::{Draw, Network};
 
+use crate::adam::Adam;
+
 /// The fit's settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FitSettings {
@@ -27,10 +29,6 @@ impl Default for FitSettings {
     }
 }
 
-const BETA1: f64 = 0.9;
-const BETA2: f64 = 0.999;
-const EPSILON: f64 = 1e-8;
-
 /// `(w, v)` fitted to `targets` on the states `inputs` with the actions taken, at `params`.
 pub fn fit(
     net: &Network,
@@ -46,14 +44,14 @@ pub fn fit(
     let b = settings.batch;
     // (w, v) as one vector of 2P, with Adam's moments over it.
     let mut x = vec![0.0; 2 * p];
-    let mut m = vec![0.0; 2 * p];
-    let mut s = vec![0.0; 2 * p];
+    let mut adam = Adam::new(2 * p);
+    let mut g = vec![0.0; 2 * p];
     // The network is evaluated once; each minibatch copies its states' activations.
     let whole = net.forward(params, inputs);
     let mut picked = vec![0usize; b];
     let (mut uw, mut uv) = (vec![0.0; b * a], vec![0.0; b * a]);
     let (mut cot_w, mut cot_v) = (vec![0.0; b * a], vec![0.0; b * a]);
-    for step in 1..=settings.steps {
+    for _ in 0..settings.steps {
         for k in 0..b {
             let i = rng.below(n as u32) as usize;
             picked[k] = i;
@@ -79,13 +77,10 @@ pub fn fit(
         }
         let gw = fwd.vjp(&cot_w);
         let gv = fwd.vjp(&cot_v);
-        let (c1, c2) = (1.0 - BETA1.powi(step as i32), 1.0 - BETA2.powi(step as i32));
         for j in 0..2 * p {
-            let g = if j < p { gw[j] } else { gv[j - p] } + 2.0 * settings.l2 * x[j];
-            m[j] = BETA1 * m[j] + (1.0 - BETA1) * g;
-            s[j] = BETA2 * s[j] + (1.0 - BETA2) * g * g;
-            x[j] -= settings.learning_rate * (m[j] / c1) / ((s[j] / c2).sqrt() + EPSILON);
+            g[j] = if j < p { gw[j] } else { gv[j - p] } + 2.0 * settings.l2 * x[j];
         }
+        adam.step(&mut x, &g, -settings.learning_rate);
     }
     let v = x.split_off(p);
     (x, v)

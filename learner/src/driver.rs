@@ -4,6 +4,7 @@
 use protocol::transport::{Weights, WorkItem};
 use protocol::{EnvSpec, Network, NetworkConfig, SlotBatchView, stream_rng};
 
+use crate::adam::Adam;
 use crate::baseline::Baseline;
 use crate::batch::{IterationBatch, center};
 use crate::config::{Algo, AlgorithmConfig, DiscountFrom, SamplingConfig};
@@ -11,7 +12,6 @@ use crate::es::Strategy;
 use crate::metrics::TrainMetrics;
 use crate::natural::entropy;
 use crate::update::UpdateInput;
-use crate::vpg::Adam;
 use crate::{cops_cg, cops_gd, rwr, trpo, vpg};
 
 /// Stream purposes below the run seed.

@@ -8,6 +8,7 @@
 //! * [`trust_region`]: the full natural step's size and the backtracking search that
 //!   COPS-CG, TRPO and TNPG share.
 //! * [`dual`]: the COPS dual over (eta, omega) with its analytic gradient and Hessian.
+//! * [`adam`]: the one Adam that VPG, COPS-GD and the compatible baseline use.
 //! * [`batch`], [`baseline`]: returns, the three baselines, advantage centring.
 //! * [`metrics`]: the metrics row and `metrics.csv`.
 //! * [`service`]: handing out slots and collecting batches over a transport.
@@ -16,6 +17,7 @@
 //! * [`checkpoint`]: the learner's whole state in safetensors plus a sidecar.
 //! * [`config`]: the `[algorithm]`, `[sampling]`, `[checkpoint]` and `[actors]` sections.
 
+pub mod adam;
 pub mod baseline;
 pub mod batch;
 pub mod checkpoint;

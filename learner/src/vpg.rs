@@ -2,49 +2,10 @@
 //! on `-mean(log pi(a|x) A)`. Adam's moments and step count carry over from iteration to
 //! iteration, so they are learner state (and go into checkpoints).
 
+use crate::adam::Adam;
 use crate::config::AlgorithmConfig;
 use crate::natural::score_gradient;
 use crate::update::{UpdateInput, UpdateOutcome};
-
-const BETA1: f64 = 0.9;
-const BETA2: f64 = 0.999;
-const EPSILON: f64 = 1e-8;
-
-/// Adam's state over the policy parameters.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Adam {
-    pub m: Vec<f64>,
-    pub v: Vec<f64>,
-    /// Steps taken so far.
-    pub steps: u64,
-}
-
-impl Adam {
-    pub fn new(n: usize) -> Self {
-        Self {
-            m: vec![0.0; n],
-            v: vec![0.0; n],
-            steps: 0,
-        }
-    }
-
-    /// The parameters after one ascent step along `gradient` with learning rate `lr`.
-    pub fn ascend(&mut self, params: &[f64], gradient: &[f64], lr: f64) -> Vec<f64> {
-        self.steps += 1;
-        let t = self.steps as i32;
-        let (c1, c2) = (1.0 - BETA1.powi(t), 1.0 - BETA2.powi(t));
-        params
-            .iter()
-            .zip(gradient)
-            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
-            .map(|((&p, &g), (m, v))| {
-                *m = BETA1 * *m + (1.0 - BETA1) * g;
-                *v = BETA2 * *v + (1.0 - BETA2) * g * g;
-                p + lr * (*m / c1) / ((*v / c2).sqrt() + EPSILON)
-            })
-            .collect()
-    }
-}
 
 /// One VPG step. `entropy_old` is the old policy's mean entropy.
 pub fn step(
@@ -59,7 +20,8 @@ pub fn step(
     }
     // Adam's moments only move when the step is taken.
     let mut trial = adam.clone();
-    let candidate = trial.ascend(input.params, &g, config.learning_rate);
+    let mut candidate = input.params.to_vec();
+    trial.step(&mut candidate, &g, config.learning_rate);
     let e = input.evaluate(&candidate);
     if !e.finite || !candidate.iter().all(|v| v.is_finite()) {
         return UpdateOutcome::rejected(entropy_old, f64::NAN, true);
@@ -148,7 +110,8 @@ mod tests {
         let new = outcome.params.unwrap();
         // Adam's first step moves every parameter by lr * g / (|g| + eps): about lr * sign(g).
         for j in 0..net.n_params() {
-            let expected = params[j] + config.learning_rate * g[j] / (g[j].abs() + EPSILON);
+            let expected =
+                params[j] + config.learning_rate * g[j] / (g[j].abs() + crate::adam::EPSILON);
             assert!((new[j] - expected).abs() < 1e-12, "parameter {j}");
         }
         assert_eq!(adam.steps, 1);

@@ -108,11 +108,6 @@ impl Fvrs {
         &self.grid
     }
 
-    /// The latest noisy reading (bit i = rock i read good), if any.
-    pub fn last_reading(&self) -> Option<u32> {
-        self.readings.newest_first().next()
-    }
-
     /// Reads every rock from the robot's cell, each bit drawn independently.
     pub fn read_rocks(&self, rng: &mut EnvRng) -> u32 {
         let s = &self.state;

@@ -64,11 +64,6 @@ impl Algo {
         }
     }
 
-    /// An evolution strategy: an iteration is a generation, one episode per candidate.
-    pub fn is_evolution_strategy(self) -> bool {
-        matches!(self, Algo::Cem | Algo::CmaEs)
-    }
-
     pub fn name(self) -> &'static str {
         match self {
             Algo::CopsCg => "cops-cg",
@@ -172,13 +167,15 @@ pub enum EtaFloor {
     Cap,
     /// The thesis' literal rule: the dual's bounds only.
     None,
-    /// The dual's (eta, omega) for theta and the beta step `w_beta / (eta + omega)`, the
-    /// scale of theta's closed form; with omega = 0, `cap`. Between `cap`'s `1 / eta_min`
-    /// and the spec's `1 / eta` when the cap binds. Not in the spec: an experiment
-    /// (`results/rejected-steps`), not a recommendation. (The spec's `w_beta / eta` is the
-    /// consistent one: the logits' Jacobian in beta scales with theta, which the closed
-    /// form shrinks by eta / (eta + omega); a test shows it.)
-    Q,
+    /// `"q"`: the dual's (eta, omega) for theta and the beta step `w_beta / (eta + omega)`,
+    /// the scale of theta's closed form; with omega = 0, `cap`. Not a floor, despite the key:
+    /// between `cap`'s `1 / eta_min` and the thesis' `1 / eta` when the cap binds (the config
+    /// value stays `q`, so the committed runs that used it still resolve). Our variant, for an
+    /// experiment (`results/rejected-steps`), not a recommendation: the thesis' `w_beta / eta`
+    /// is the consistent one, since the logits' Jacobian in beta scales with theta, which the
+    /// closed form shrinks by eta / (eta + omega) (a test shows it).
+    #[serde(rename = "q")]
+    ThetaScale,
 }
 
 /// Where the Monte-Carlo return's discount starts (docs/algorithms.md Section 2).
@@ -328,7 +325,7 @@ impl SamplingConfig {
 /// Why a config value is unusable.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("config key `{key}`: {expected}")]
-pub struct ConfigError {
+pub struct BadValue {
     pub key: &'static str,
     pub expected: &'static str,
 }
@@ -342,8 +339,8 @@ impl AlgorithmConfig {
         })
     }
 
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let fail = |key, expected| Err(ConfigError { key, expected });
+    pub fn validate(&self) -> Result<(), BadValue> {
+        let fail = |key, expected| Err(BadValue { key, expected });
         if !(self.kl_bound.is_finite() && self.kl_bound > 0.0) {
             return fail("algorithm.kl_bound", "a finite positive number");
         }
@@ -365,7 +362,7 @@ impl AlgorithmConfig {
         // The COPOS rule sets the beta step from its own eta (w_beta / eta'): a floor that
         // only changes the beta step's scale would be silently ignored.
         if self.line_search == LineSearch::Copos
-            && matches!(self.eta_floor, EtaFloor::Cap | EtaFloor::Q)
+            && matches!(self.eta_floor, EtaFloor::Cap | EtaFloor::ThetaScale)
         {
             return fail(
                 "algorithm.eta_floor",
@@ -420,8 +417,8 @@ impl AlgorithmConfig {
 }
 
 impl SamplingConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let fail = |key, expected| Err(ConfigError { key, expected });
+    pub fn validate(&self) -> Result<(), BadValue> {
+        let fail = |key, expected| Err(BadValue { key, expected });
         if self.steps_per_iteration == 0 {
             return fail("sampling.steps_per_iteration", "at least 1");
         }
@@ -471,9 +468,9 @@ impl Default for CheckpointConfig {
 }
 
 impl CheckpointConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), BadValue> {
         if self.keep == 0 {
-            return Err(ConfigError {
+            return Err(BadValue {
                 key: "checkpoint.keep",
                 expected: "at least 1",
             });
@@ -498,9 +495,9 @@ impl Default for ActorsConfig {
 }
 
 impl ActorsConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), BadValue> {
         if self.max_rejected == 0 {
-            return Err(ConfigError {
+            return Err(BadValue {
                 key: "actors.max_rejected",
                 expected: "at least 1",
             });

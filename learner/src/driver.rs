@@ -26,7 +26,7 @@ pub enum LearnerError {
     #[error(transparent)]
     Network(#[from] protocol::network::NetworkError),
     #[error(transparent)]
-    Config(#[from] crate::config::ConfigError),
+    Config(#[from] crate::config::BadValue),
 }
 
 /// Everything the learner carries from one iteration to the next.

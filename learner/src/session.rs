@@ -171,10 +171,6 @@ impl Session {
         &self.learner
     }
 
-    pub fn queue_mut(&mut self) -> &mut WorkQueue {
-        &mut self.queue
-    }
-
     fn shell(&self) -> ShellState {
         ShellState {
             rejected_batches: self.queue.counters.rejected_batches,

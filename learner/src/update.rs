@@ -49,6 +49,11 @@ pub struct UpdateOutcome {
     pub omega: f64,
     /// The accepted line-search scale; NaN when rejected.
     pub step_scale: f64,
+    /// `train/line_search_ok`: whether the update's acceptance test passed. For a
+    /// backtracking search (COPS-CG, COPS-GD, TRPO, TRPO+entropy, TNPG), that it accepted a
+    /// candidate (false: the old parameters stay); for the COPOS rule, that its eta search
+    /// found a candidate inside the KL bound (it steps either way); for the updates without
+    /// a test (VPG, RWR), always true. (CEM and CMA-ES report a finite new mean in it.)
     pub line_search_ok: bool,
     pub eta_floored: bool,
     /// Conjugate gradient's final `r^T r`.

@@ -144,7 +144,7 @@ fn below_floor(eta: f64, eta_min: f64) -> bool {
 fn floor_eta(dual: &Dual<'_>, solution: DualSolution, eta_min: f64, rule: EtaFloor) -> Multipliers {
     let plain = Multipliers::of(solution);
     match rule {
-        EtaFloor::Q => variants::q_floor(plain, eta_min),
+        EtaFloor::ThetaScale => variants::q_floor(plain, eta_min),
         _ if !below_floor(solution.eta, eta_min) => plain,
         EtaFloor::None => plain,
         EtaFloor::Cap => Multipliers {

@@ -281,7 +281,11 @@ fn the_specs_beta_step_realises_the_duals_q_and_the_cap_does_not() {
             total / f.actions.len() as f64
         })
     };
-    let (q, cap, none) = (gap(EtaFloor::Q), gap(EtaFloor::Cap), gap(EtaFloor::None));
+    let (q, cap, none) = (
+        gap(EtaFloor::ThetaScale),
+        gap(EtaFloor::Cap),
+        gap(EtaFloor::None),
+    );
     // KL(q || pi_new): the realised policy against the one the dual planned.
     assert!(none < q && q < 0.2 * cap, "none {none}, q {q}, cap {cap}");
 }

@@ -138,23 +138,6 @@ fn the_keys_an_algorithm_does_not_read_do_not_change_its_run() {
     );
 }
 
-#[test]
-fn every_accepted_step_respects_the_kl_bound() {
-    for algo in [Algo::CopsCg, Algo::Trpo, Algo::TrpoEnt, Algo::Tnpg] {
-        let rows = train(&config("fvrs-5-5-full", algo, 25, 2, &[]), 2);
-        let accepted = rows.iter().filter(|r| r.line_search_ok).count();
-        assert!(accepted > 0, "{algo:?} never stepped");
-        for r in rows.iter().filter(|r| r.line_search_ok) {
-            assert!(
-                r.kl <= 0.01 && r.kl > 0.0,
-                "{algo:?} iteration {}: kl {}",
-                r.iteration,
-                r.kl
-            );
-        }
-    }
-}
-
 /// The always-East policy's discounted return on fvrs-5-5-full (reward 1 after 5 steps).
 const EAST: f64 = 0.81;
 

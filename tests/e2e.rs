@@ -63,34 +63,10 @@ fn a_custom_env_without_an_actor_command_is_refused() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("--actor-cmd"));
 }
 
-/// The deterministic columns (docs/algorithms.md Section 7) of a run's metrics.csv, row by row.
-fn deterministic(dir: &std::path::Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("metrics.csv"))
-        .unwrap()
-        .lines()
-        .map(|l| l.split(',').take(17).collect::<Vec<_>>().join(","))
-        .collect()
-}
+use testkit::{deterministic_rows as deterministic, last_value};
 
-/// The value of `column` in the last row of a run's metrics.csv.
-fn last_value(dir: &std::path::Path, column: &str) -> String {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let at = header.iter().position(|c| *c == column).unwrap();
-    lines
-        .last()
-        .unwrap()
-        .split(',')
-        .nth(at)
-        .unwrap()
-        .to_string()
-}
-
-fn tempdir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("cops-e2e-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+fn tempdir(name: &str) -> testkit::ScratchDir {
+    testkit::ScratchDir::new("e2e", name)
 }
 
 /// A small RockSample run: `extra` flags, in `dir`. 20 iterations of 8 slots: enough that

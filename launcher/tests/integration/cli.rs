@@ -7,24 +7,12 @@ fn launcher(args: &[&str]) -> Output {
         .expect("the launcher binary runs")
 }
 
-fn tempdir(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("cops-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+fn tempdir(name: &str) -> testkit::ScratchDir {
+    testkit::ScratchDir::new("cli", name)
 }
 
-/// Waits until `metrics` (a run's metrics.csv) has `lines` lines, header included; fails
-/// after `seconds`.
 fn wait_for_rows(metrics: &std::path::Path, lines: usize, seconds: u64) {
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(seconds);
-    while std::fs::read_to_string(metrics).map_or(0, |m| m.lines().count()) < lines {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "{} did not reach {lines} lines within {seconds} s",
-            metrics.display()
-        );
-        std::thread::sleep(std::time::Duration::from_millis(10));
-    }
+    testkit::wait_for_rows(metrics, lines, std::time::Duration::from_secs(seconds));
 }
 
 fn assert_usage_error(out: &Output, needle: &str) {
@@ -540,29 +528,7 @@ fn ctrl_c_stops_the_learner_and_the_actors_and_exits_130() {
     std::fs::remove_dir_all(dir).unwrap();
 }
 
-/// The value of `column` in the last row of a run's metrics.csv.
-fn last_value(dir: &std::path::Path, column: &str) -> String {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let at = header.iter().position(|c| *c == column).unwrap();
-    lines
-        .last()
-        .unwrap()
-        .split(',')
-        .nth(at)
-        .unwrap()
-        .to_string()
-}
-
-/// The deterministic columns of a run's metrics.csv, row by row.
-fn deterministic(dir: &std::path::Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("metrics.csv"))
-        .unwrap()
-        .lines()
-        .map(|l| l.split(',').take(17).collect::<Vec<_>>().join(","))
-        .collect()
-}
+use testkit::{deterministic_rows as deterministic, last_value};
 
 /// The run id the launcher printed ("run id ID: ...").
 fn run_id_of(stdout: &[u8]) -> String {

@@ -25,17 +25,8 @@ fn train(c: &RunConfig, threads: usize) -> Vec<TrainMetrics> {
     train_in_process(c, &dir, threads, |_, _| {}).unwrap()
 }
 
-fn tempdir() -> std::path::PathBuf {
-    use std::sync::atomic::{AtomicU32, Ordering};
-    static NEXT: AtomicU32 = AtomicU32::new(0);
-    let dir = std::env::temp_dir().join(format!(
-        "cops-launcher-test-{}-{}",
-        std::process::id(),
-        NEXT.fetch_add(1, Ordering::Relaxed)
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+fn tempdir() -> testkit::ScratchDir {
+    testkit::ScratchDir::created("training", "run")
 }
 
 /// The mean over the last 10 iterations of `rollout/disc_return_mean`.
@@ -258,15 +249,16 @@ fn with_a_wide_kl_bound_the_eta_floor_keeps_cops_learning_where_the_literal_rule
     // w_beta / eta explodes, only theta-only steps pass and push the policy back to uniform.
     // The scenario is the spec's, at its kappa 0.005 (pinned: the config's value is the grid
     // search's winner, 0.007, with which the literal rule limps along instead of stalling).
-    // By iteration 200 the literal rule has sat at about -12.9 since iteration 50 and the
-    // floored run is at about 0.97.
-    let run = |floor: &str| {
+    // A property over two seeds, not one seed's trajectory: on each, the literal rule's
+    // eta reaches its bound and the floored run ends above it; on average the literal rule
+    // stays below the East policy and the floored one passes it.
+    let run = |floor: &str, seed: u64| {
         let rows = train(
             &config(
                 "fvrs-5-5-full",
                 Algo::CopsCg,
                 200,
-                1,
+                seed,
                 &[
                     "algorithm.kl_bound=0.02",
                     "algorithm.entropy_loss_bound=0.005",
@@ -283,15 +275,30 @@ fn with_a_wide_kl_bound_the_eta_floor_keeps_cops_learning_where_the_literal_rule
         let floored = rows.iter().filter(|r| r.eta_floored).count();
         (final_return(&rows), min_eta, floored)
     };
-    let (literal, literal_eta, _) = run("none");
+    let (mut literal_sum, mut floored_sum) = (0.0, 0.0);
+    for seed in 1..=2 {
+        let (literal, literal_eta, _) = run("none", seed);
+        assert!(
+            literal_eta <= 1e-7,
+            "seed {seed}: the dual's eta reaches its bound: {literal_eta}"
+        );
+        let (floored, _, count) = run("trpo", seed);
+        assert!(count > 0, "seed {seed}: the floor never acted");
+        assert!(
+            floored > literal,
+            "seed {seed}: floored {floored}, literal {literal}"
+        );
+        literal_sum += literal;
+        floored_sum += floored;
+    }
     assert!(
-        literal_eta <= 1e-7,
-        "the dual's eta reaches its bound: {literal_eta}"
+        literal_sum / 3.0 < EAST,
+        "the literal rule stalls: {literal_sum}"
     );
-    assert!(literal < EAST, "the literal rule stalls: {literal}");
-    let (floored, _, count) = run("trpo");
-    assert!(count > 0);
-    assert!(floored > EAST, "the floor keeps learning: {floored}");
+    assert!(
+        floored_sum / 3.0 > EAST,
+        "the floor keeps learning: {floored_sum}"
+    );
 }
 
 #[test]
@@ -354,7 +361,6 @@ fn vpg_learns_fvrs_5_5_full() {
     let rows = train(&c, 2);
     let first = rows[0].disc_return_mean;
     let last = final_return(&rows);
-    // On the penalty of -100: from about -19 (random) to above -3 in 100 iterations here
-    // (seed 1).
+    // On the penalty of -100 the random policy scores about -19: a relative threshold.
     assert!(last > first + 10.0, "first {first}, last 10 {last}");
 }

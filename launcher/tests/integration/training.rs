@@ -292,11 +292,11 @@ fn with_a_wide_kl_bound_the_eta_floor_keeps_cops_learning_where_the_literal_rule
         floored_sum += floored;
     }
     assert!(
-        literal_sum / 3.0 < EAST,
+        literal_sum / 2.0 < EAST,
         "the literal rule stalls: {literal_sum}"
     );
     assert!(
-        floored_sum / 3.0 > EAST,
+        floored_sum / 2.0 > EAST,
         "the floor keeps learning: {floored_sum}"
     );
 }

@@ -22,6 +22,7 @@ pub mod network;
 pub mod seeding;
 mod spec;
 pub mod transport;
+pub mod wire;
 
 pub use batch::{BatchError, BatchMeta, SlotBatch, SlotBatchView};
 pub use draw::{Chance, Draw};

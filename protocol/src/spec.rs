@@ -80,7 +80,7 @@ impl EnvSpec {
 pub fn spec_hash(spec: &EnvSpec, network: &crate::Network) -> u64 {
     let mut text = format!(
         "cops|{}|{}|{}|{}|{:?}|{:?}|{:?}",
-        crate::transport::iceoryx::PROTOCOL_VERSION,
+        crate::wire::PROTOCOL_VERSION,
         spec.id,
         spec.input_dim,
         spec.n_actions,

@@ -49,7 +49,7 @@ pub fn evaluate(
     episodes: usize,
     seed: u64,
     choice: ActionChoice,
-) -> anyhow::Result<EvalReport> {
+) -> crate::Result<EvalReport> {
     let config = run_config(run_dir)?;
     let (env, network, params, checkpoint, iteration) = policy_of(run_dir, &config)?;
     // Episode i draws from streams below this derived seed, never a training stream.
@@ -76,9 +76,9 @@ pub fn evaluate(
 pub fn policy_of(
     run_dir: &Path,
     config: &RunConfig,
-) -> anyhow::Result<(actor::AnyEnv, Network, Vec<f64>, PathBuf, u64)> {
+) -> crate::Result<(actor::AnyEnv, Network, Vec<f64>, PathBuf, u64)> {
     if config.env.id.starts_with("custom:") {
-        anyhow::bail!(
+        crate::fail!(
             "env `{}` is served by its own actor; eval runs the built-in environments only",
             config.env.id
         );
@@ -95,13 +95,13 @@ pub fn policy_of(
             let (params, iteration) = read_policy(&kept)?;
             (params, kept, iteration)
         }
-        None => anyhow::bail!(
+        None => crate::fail!(
             "no checkpoint in {} and no {POLICY_FILE} in {}",
             dir.path().display(),
             run_dir.display()
         ),
     };
-    anyhow::ensure!(
+    crate::ensure!(
         params.len() == network.n_params(),
         "{}: {} parameters, the config's network has {}",
         path.display(),
@@ -114,7 +114,7 @@ pub fn policy_of(
 /// Writes the parameters of `run_dir`'s newest checkpoint to `path` as a policy file
 /// ([`write_policy`]), named after the run's env, algorithm and network. A user's own env
 /// (`custom:`) has no built-in simulator to evaluate the policy on: false, nothing written.
-pub fn save_policy(run_dir: &Path, path: &Path) -> anyhow::Result<bool> {
+pub fn save_policy(run_dir: &Path, path: &Path) -> crate::Result<bool> {
     let config = run_config(run_dir)?;
     if config.env.id.starts_with("custom:") {
         return Ok(false);

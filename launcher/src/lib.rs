@@ -1,6 +1,7 @@
 //! The launcher: composes a run's config, creates its directory, and runs it; runs
 //! experiments and reports them.
 //!
+//! * [`error`]: the typed errors, each with its exit code.
 //! * [`config`]: the typed sections of every crate, composed from `configs/<env>.toml` or a
 //!   user's file, `--set` overrides and flags.
 //! * [`run`]: the run directory and the single-process training path (`--actors 0`), in
@@ -15,6 +16,7 @@
 //! * [`soak`]: a run under faults against the same run undisturbed.
 
 pub mod config;
+pub mod error;
 pub mod eval;
 pub mod experiment;
 pub mod processes;
@@ -25,3 +27,5 @@ pub mod stats;
 pub mod sweep;
 pub mod trace;
 pub mod verify;
+
+pub use error::{Error, Result};

@@ -11,6 +11,7 @@ use std::path::Path;
 
 use clap::Parser;
 use launcher::config::{ConfigError, Overrides, RunConfig, compose};
+use launcher::error::Stopped;
 use launcher::experiment::Experiment;
 use launcher::processes::{ProcessOptions, run_processes};
 use launcher::report::{self, Curves};
@@ -311,7 +312,7 @@ impl launcher::sweep::SweepProgress for SweepLog {
 }
 
 /// `reproduce --status`: counts, then the runs under way and the missing ones by cell.
-fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> anyhow::Result<()> {
+fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> launcher::Result<()> {
     let s = launcher::sweep::status(e, options)?;
     let copy = if s.to_copy.is_empty() {
         String::new()
@@ -447,7 +448,7 @@ impl Reporter {
 
 /// Holds an exclusive `flock` on `DIR/.lock` for as long as the file stays open (the kernel
 /// drops it when the process dies), waiting for another holder with a message.
-fn lock_run_dir(dir: &Path) -> anyhow::Result<std::fs::File> {
+fn lock_run_dir(dir: &Path) -> launcher::Result<std::fs::File> {
     use std::os::fd::AsRawFd;
     let file = std::fs::OpenOptions::new()
         .create(true)
@@ -460,7 +461,7 @@ fn lock_run_dir(dir: &Path) -> anyhow::Result<std::fs::File> {
         protocol::tell!("waiting for the process still using {}", dir.display());
         // SAFETY: as above, blocking.
         if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) } != 0 {
-            anyhow::bail!("cannot lock {}", dir.join(".lock").display());
+            launcher::fail!("cannot lock {}", dir.join(".lock").display());
         }
     }
     Ok(file)
@@ -496,7 +497,7 @@ fn run_label(dir: &Path) -> String {
     )
 }
 
-fn tool(tool: Tool) -> anyhow::Result<()> {
+fn tool(tool: Tool) -> launcher::Result<()> {
     match tool {
         Tool::Reproduce {
             experiment,
@@ -545,13 +546,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             let progress = SweepLog::new(started);
             let report = reproduce(&e, &options, &STOP, &progress);
             progress.finish();
-            let report = report.map_err(|e| {
-                if e.is::<launcher::sweep::SweepStopped>() {
-                    anyhow::Error::new(Stopped { done: None })
-                } else {
-                    e
-                }
-            })?;
+            let report = report?;
             protocol::say!(
                 "{} runs done now, {} were done before{}; {:.1} s",
                 report.ran,
@@ -584,7 +579,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                         .map(|c| (run_label(dir), c))
                         .map_err(|e| ConfigError(e).into())
                 })
-                .collect::<anyhow::Result<_>>()?;
+                .collect::<launcher::Result<_>>()?;
             // Runs that read alike (the same cell twice) are told apart by their directory.
             let curves: Vec<(String, Curves)> = curves
                 .iter()
@@ -626,7 +621,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                     0,
                     Default::default(),
                 )
-                .map_err(anyhow::Error::msg)?;
+                .map_err(launcher::Error::Failed)?;
                 protocol::say!("figure: {}", path.display());
             }
             Ok(())
@@ -650,7 +645,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                     format!(" ({})", sets.join(", "))
                 }
             );
-            launcher::trace::draw(&t, &title, &path).map_err(anyhow::Error::msg)?;
+            launcher::trace::draw(&t, &title, &path).map_err(launcher::Error::Failed)?;
             protocol::say!("{title}: {}", path.display());
             Ok(())
         }
@@ -692,7 +687,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
             );
             let report = launcher::soak::soak(&options, &STOP)?;
             protocol::say!("{}", report.summary(&options));
-            anyhow::ensure!(report.passed(), "the soak failed: see {}", out.display());
+            launcher::ensure!(report.passed(), "the soak failed: see {}", out.display());
             Ok(())
         }
         Tool::Verify { runs, iterations } => {
@@ -710,7 +705,7 @@ fn tool(tool: Tool) -> anyhow::Result<()> {
                 differ += usize::from(verdict.difference.is_some());
                 protocol::say!("{}", verdict.summary());
             }
-            anyhow::ensure!(differ == 0, "{differ} of {} runs differ", runs.len());
+            launcher::ensure!(differ == 0, "{differ} of {} runs differ", runs.len());
             Ok(())
         }
         Tool::Eval {
@@ -756,7 +751,7 @@ fn check_actor_cmd(cmd: &Path) -> Result<(), ConfigError> {
     Err(ConfigError(format!("--actor-cmd {}: {why}", cmd.display())))
 }
 
-fn run(cli: Cli) -> anyhow::Result<()> {
+fn run(cli: Cli) -> launcher::Result<()> {
     if let Some(t) = cli.command {
         return tool(t);
     }
@@ -838,7 +833,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             let path = dir.join(LAUNCH_FILE);
             std::fs::write(&path, toml::to_string(&launch)?)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                .map_err(|e| launcher::Error::failed(format!("{}: {e}", path.display())))?;
             (config, dir, launch, false)
         }
     };
@@ -897,9 +892,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 .unwrap_or_default();
             // The learner's "aborted" code: the same slot would fail again after a resume.
             if report.learner.code() == Some(3) {
-                anyhow::bail!("the run aborted{why}");
+                launcher::fail!("the run aborted{why}");
             }
-            anyhow::bail!(
+            launcher::fail!(
                 "the learner exited ({}){why}; the actors are stopped and the run's shared memory removed; {resume_hint}",
                 report.learner,
             );
@@ -928,39 +923,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The run (or sweep) was stopped by SIGINT or SIGTERM: exit code 130, as shells expect.
-#[derive(Debug)]
-struct Stopped {
-    /// Iterations the run completed; `None` for a sweep.
-    done: Option<u64>,
-}
-
-impl std::fmt::Display for Stopped {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        // The handler cannot tell SIGINT from SIGTERM: name both.
-        let signal = "stopped by a signal (Ctrl-C or SIGTERM)";
-        match self.done {
-            Some(0) => write!(
-                f,
-                "{signal} before an iteration completed: nothing to resume; the run's shared memory is removed"
-            ),
-            Some(n) => write!(
-                f,
-                "{signal} after {n} iterations: metrics.csv holds them, the last is checkpointed, and the run's shared memory is removed"
-            ),
-            None => write!(
-                f,
-                "{signal}: finished runs are kept, a run under way continues from its checkpoint"
-            ),
-        }
-    }
-}
-
-impl std::error::Error for Stopped {}
 
 /// The error of a stopped run in `dir`, after printing how to resume it if there is
 /// anything to resume.
-fn stopped_run(dir: &std::path::Path, resume_hint: &str) -> anyhow::Error {
+fn stopped_run(dir: &std::path::Path, resume_hint: &str) -> launcher::Error {
     // Rows of metrics.csv after its header: the iterations completed.
     let done = std::fs::read_to_string(dir.join("metrics.csv"))
         .map_or(0, |m| m.lines().count().saturating_sub(1) as u64);
@@ -1000,13 +966,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             protocol::tell!("error: {e}");
-            if e.is::<Stopped>() {
-                ExitCode::from(130)
-            } else if e.is::<ConfigError>() {
-                ExitCode::from(2)
-            } else {
-                ExitCode::FAILURE
-            }
+            ExitCode::from(e.exit_code())
         }
     }
 }

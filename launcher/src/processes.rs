@@ -70,10 +70,10 @@ const ACTOR_EXIT_GRACE: Duration = Duration::from_secs(10);
 const LEARNER_STOP_GRACE: Duration = Duration::from_secs(60);
 
 /// The binary `name` next to the running launcher.
-pub fn sibling_binary(name: &str) -> anyhow::Result<PathBuf> {
+pub fn sibling_binary(name: &str) -> crate::Result<PathBuf> {
     let exe = std::env::current_exe()?;
     let path = exe.with_file_name(name);
-    anyhow::ensure!(
+    crate::ensure!(
         path.exists(),
         "cannot find the `{name}` binary next to {} (build the workspace: cargo build --release --workspace)",
         exe.display()
@@ -112,13 +112,13 @@ pub struct ProcessReport {
 
 /// Opens a process's log for appending (a restart or a resume must not wipe the evidence of
 /// what came before) and marks where this start begins.
-fn open_log(path: &Path, what: &str) -> anyhow::Result<File> {
+fn open_log(path: &Path, what: &str) -> crate::Result<File> {
     use std::io::Write;
     let mut log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(path)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        .map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
     writeln!(
         log,
         "--- {what} started {} ---",
@@ -157,7 +157,7 @@ fn spawn_actor(
     id: u32,
     config: &Path,
     dir: &Path,
-) -> anyhow::Result<Child> {
+) -> crate::Result<Child> {
     let log = open_log(&dir.join(format!("actor-{id}.log")), &format!("actor {id}"))?;
     Ok(die_with_launcher(&mut Command::new(cmd))
         .args(["--run-id", run_id, "--actor-id", &id.to_string()])
@@ -209,7 +209,7 @@ pub fn run_processes(
     options: &ProcessOptions<'_>,
     stop: &std::sync::atomic::AtomicBool,
     mut on_report: impl FnMut(Report<'_>),
-) -> anyhow::Result<ProcessReport> {
+) -> crate::Result<ProcessReport> {
     let run_id = options.run_id;
     let config = dir.join("config.toml");
     let actor_bin = match options.actor_cmd {
@@ -228,7 +228,7 @@ pub fn run_processes(
                 gave_up: None,
             })
         })
-        .collect::<anyhow::Result<_>>()?;
+        .collect::<crate::Result<_>>()?;
     let mut pids: Vec<u32> = team.iter().map(|a| a.child.id()).collect();
     let what = if options.resume {
         "learner (resume)"
@@ -365,7 +365,7 @@ pub fn run_processes(
                 } else {
                     failed.join("; ")
                 };
-                anyhow::bail!("no actor is left: {reason}");
+                crate::fail!("no actor is left: {reason}");
             }
         }
     };

@@ -38,7 +38,7 @@ pub fn holds_a_run(dir: &Path) -> bool {
 
 /// Creates `dir` with the resolved `config.toml`. Refuses (as a usage error) a directory
 /// that already holds a run, so that nothing is overwritten, and a path that is no directory.
-pub fn create_run_dir(dir: &Path, config: &RunConfig) -> anyhow::Result<()> {
+pub fn create_run_dir(dir: &Path, config: &RunConfig) -> crate::Result<()> {
     let usage = |why: String| ConfigError(format!("--run-dir {}: {why}", dir.display()));
     if dir.exists() && !dir.is_dir() {
         return Err(usage("exists and is not a directory".into()).into());
@@ -49,7 +49,7 @@ pub fn create_run_dir(dir: &Path, config: &RunConfig) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| usage(e.to_string()))?;
     let text = toml::to_string(config)?;
     let path = dir.join("config.toml");
-    std::fs::write(&path, text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    std::fs::write(&path, text).map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
     Ok(())
 }
 
@@ -67,7 +67,7 @@ type ActorThread = std::thread::JoinHandle<
 
 impl InProcessRun {
     /// Builds the learner and starts `actor_threads` actors.
-    pub fn start(config: &RunConfig, actor_threads: usize) -> anyhow::Result<Self> {
+    pub fn start(config: &RunConfig, actor_threads: usize) -> crate::Result<Self> {
         Self::start_with(config, actor_threads, ActorTimeouts::default())
     }
 
@@ -76,7 +76,7 @@ impl InProcessRun {
         config: &RunConfig,
         actor_threads: usize,
         timeouts: ActorTimeouts,
-    ) -> anyhow::Result<Self> {
+    ) -> crate::Result<Self> {
         let env = actor::make_env(&config.env)?;
         let spec = actor::Env::spec(&env).clone();
         let learner = Learner::new(
@@ -96,7 +96,7 @@ impl InProcessRun {
                     .name(format!("actor-{id}"))
                     .spawn(move || run_actor(&mut end, &mut sampler, id, timeouts))?)
             })
-            .collect::<anyhow::Result<_>>()?;
+            .collect::<crate::Result<_>>()?;
         Ok(Self {
             learner,
             transport,
@@ -118,7 +118,7 @@ impl InProcessRun {
     }
 
     /// Samples the learner's next iteration: the checked slot batches, in slot order.
-    pub fn collect(&mut self) -> anyhow::Result<Vec<protocol::SlotBatch>> {
+    pub fn collect(&mut self) -> crate::Result<Vec<protocol::SlotBatch>> {
         let never = std::sync::atomic::AtomicBool::new(false);
         self.learner.begin_iteration();
         self.queue
@@ -132,13 +132,13 @@ impl InProcessRun {
     }
 
     /// Stops the actors.
-    pub fn finish(mut self) -> anyhow::Result<()> {
+    pub fn finish(mut self) -> crate::Result<()> {
         let n = self.actors.len();
         self.queue
             .shutdown(&mut self.transport, n, Duration::from_secs(30))?;
         for h in self.actors {
             h.join()
-                .map_err(|_| anyhow::anyhow!("an actor thread panicked"))??;
+                .map_err(|_| crate::Error::failed("an actor thread panicked"))??;
         }
         Ok(())
     }
@@ -147,7 +147,7 @@ impl InProcessRun {
 /// `error`, preceded by why the actor threads that have ended did so: when the learner
 /// fails because its actors are gone, their reason is the one that matters.
 /// The ended threads are joined and taken out of `actors`.
-fn with_actor_errors(error: anyhow::Error, actors: &mut Vec<ActorThread>) -> anyhow::Error {
+fn with_actor_errors(error: crate::Error, actors: &mut Vec<ActorThread>) -> crate::Error {
     let mut reasons = Vec::new();
     let mut running = Vec::new();
     for h in std::mem::take(actors) {
@@ -166,7 +166,7 @@ fn with_actor_errors(error: anyhow::Error, actors: &mut Vec<ActorThread>) -> any
     if reasons.is_empty() {
         error
     } else {
-        error.context(reasons.join("; "))
+        crate::Error::Failed(format!("{}: {error}", reasons.join("; ")))
     }
 }
 
@@ -177,7 +177,7 @@ pub fn train_in_process(
     dir: &Path,
     actor_threads: usize,
     on_iteration: impl FnMut(&TrainMetrics, &Diagnostics),
-) -> anyhow::Result<Vec<TrainMetrics>> {
+) -> crate::Result<Vec<TrainMetrics>> {
     let never = std::sync::atomic::AtomicBool::new(false);
     train_in_process_until(config, dir, actor_threads, false, &never, on_iteration)
 }
@@ -191,7 +191,7 @@ pub fn train_in_process_until(
     resume: bool,
     stop: &std::sync::atomic::AtomicBool,
     mut on_iteration: impl FnMut(&TrainMetrics, &Diagnostics),
-) -> anyhow::Result<Vec<TrainMetrics>> {
+) -> crate::Result<Vec<TrainMetrics>> {
     let run = InProcessRun::start(config, actor_threads)?;
     let InProcessRun {
         learner,

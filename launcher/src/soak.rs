@@ -243,10 +243,10 @@ fn chaos(
 }
 
 /// The deterministic columns of a run's metrics, one string per iteration.
-fn deterministic_rows(dir: &Path) -> anyhow::Result<Vec<String>> {
+fn deterministic_rows(dir: &Path) -> crate::Result<Vec<String>> {
     let path = dir.join("metrics.csv");
     let text =
-        std::fs::read_to_string(&path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        std::fs::read_to_string(&path).map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
     let columns: Vec<usize> = DETERMINISTIC_COLUMNS
@@ -255,9 +255,9 @@ fn deterministic_rows(dir: &Path) -> anyhow::Result<Vec<String>> {
             header
                 .iter()
                 .position(|h| h == c)
-                .ok_or_else(|| anyhow::anyhow!("{}: no column {c}", path.display()))
+                .ok_or_else(|| crate::Error::failed(format!("{}: no column {c}", path.display())))
         })
-        .collect::<anyhow::Result<_>>()?;
+        .collect::<crate::Result<_>>()?;
     Ok(lines
         .map(|l| {
             let cells: Vec<&str> = l.split(',').collect();
@@ -286,7 +286,7 @@ fn last_value(dir: &Path, column: &str) -> String {
 }
 
 /// Runs the soak: the undisturbed run, then the disturbed one; compares them.
-pub fn soak(options: &SoakOptions, stop: &AtomicBool) -> anyhow::Result<SoakReport> {
+pub fn soak(options: &SoakOptions, stop: &AtomicBool) -> crate::Result<SoakReport> {
     let (calm, hit) = (options.out.join("calm"), options.out.join("soak"));
     let config = &options.config;
     create_run_dir(&calm, config)?;
@@ -335,14 +335,14 @@ pub fn soak(options: &SoakOptions, stop: &AtomicBool) -> anyhow::Result<SoakRepo
             break Ok(());
         }
         if stop.load(Ordering::Relaxed) {
-            break Err(anyhow::anyhow!("stopped by a signal"));
+            break Err(crate::Error::Stopped(crate::error::Stopped { done: None }));
         }
         if struck.learner_kills.load(Ordering::Relaxed) == kills_before {
-            break Err(anyhow::anyhow!(
+            break Err(crate::Error::failed(format!(
                 "the learner failed on its own ({}); see {}",
                 report.learner,
                 hit.join("learner.log").display()
-            ));
+            )));
         }
         resume = true;
     };

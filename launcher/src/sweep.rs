@@ -196,7 +196,7 @@ fn cell_config(
     experiment: &Experiment,
     options: &SweepOptions,
     cell: &Cell,
-) -> anyhow::Result<toml::Table> {
+) -> crate::Result<toml::Table> {
     let mut overrides = experiment.overrides(cell)?;
     overrides.sets.extend(options.sets.iter().cloned());
     overrides.iterations = Some(options.iterations);
@@ -205,12 +205,12 @@ fn cell_config(
 }
 
 /// A finished run's `config.toml` as a table.
-fn read_config(dir: &Path) -> anyhow::Result<toml::Table> {
+fn read_config(dir: &Path) -> crate::Result<toml::Table> {
     let path = dir.join("config.toml");
     let text =
-        std::fs::read_to_string(&path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        std::fs::read_to_string(&path).map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
     text.parse::<toml::Table>()
-        .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))
+        .map_err(|e| crate::Error::failed(format!("{}: {}", path.display(), e.message())))
 }
 
 /// `config` without the `[algorithm]` keys its algorithm never reads
@@ -264,7 +264,7 @@ fn check_fresh(
     experiment: &Experiment,
     options: &SweepOptions,
     cells: &[Cell],
-) -> anyhow::Result<()> {
+) -> crate::Result<()> {
     for cell in cells {
         let path = finished(options, cell);
         if !path.exists() {
@@ -274,7 +274,7 @@ fn check_fresh(
         let had = read_config(dir)?;
         let now = cell_config(experiment, options, cell)?;
         if let Some(d) = first_difference(&identity(&had), &identity(&now), "") {
-            anyhow::bail!(
+            crate::fail!(
                 "{} was run with another config ({d}); move {} away, or delete that run, to run it again",
                 dir.display(),
                 options.results.display()
@@ -323,7 +323,7 @@ fn reuse(
     cell: &Cell,
     config: &toml::Table,
     others: &[(toml::Table, PathBuf)],
-) -> anyhow::Result<bool> {
+) -> crate::Result<bool> {
     let config = identity(config);
     let Some((_, source)) = others.iter().find(|(c, _)| *c == config) else {
         return Ok(false);
@@ -424,7 +424,7 @@ impl SweepStatus {
 }
 
 /// What is finished, under way and missing, without running or changing anything.
-pub fn status(experiment: &Experiment, options: &SweepOptions) -> anyhow::Result<SweepStatus> {
+pub fn status(experiment: &Experiment, options: &SweepOptions) -> crate::Result<SweepStatus> {
     let others = runs_by_config(options);
     let mut status = SweepStatus::default();
     for cell in experiment.cells(options.seeds) {
@@ -511,11 +511,6 @@ pub struct SweepReport {
     pub figures: Vec<PathBuf>,
 }
 
-/// Stopped by Ctrl-C: the finished runs are kept, the others resume next time.
-#[derive(Debug, thiserror::Error)]
-#[error("sweep stopped; run the same command again to continue")]
-pub struct SweepStopped;
-
 /// Runs `cell` as a child `launcher` process (its own memory and thread pools: learners
 /// sharing one process's pool ran several times slower), resuming its checkpoints when it
 /// was under way. The child dies with the sweep (PR_SET_PDEATHSIG), after checkpointing.
@@ -526,7 +521,7 @@ fn run_cell(
     threads: usize,
     stop: &AtomicBool,
     progress: &dyn SweepProgress,
-) -> anyhow::Result<bool> {
+) -> crate::Result<bool> {
     let sets: Vec<String> = experiment
         .sets_for(cell)
         .into_iter()
@@ -610,7 +605,7 @@ fn run_cell(
         return Ok(false);
     }
     if !status.success() {
-        anyhow::bail!(
+        crate::fail!(
             "{} ({status}): {}",
             cell.dir_name(),
             last_error_line.unwrap_or_default()
@@ -653,7 +648,7 @@ pub fn reproduce(
     options: &SweepOptions,
     stop: &AtomicBool,
     progress: &dyn SweepProgress,
-) -> anyhow::Result<SweepReport> {
+) -> crate::Result<SweepReport> {
     let cells = experiment.cells(options.seeds);
     check_fresh(experiment, options, &cells)?;
     let mut report = SweepReport {
@@ -682,7 +677,7 @@ pub fn reproduce(
     let jobs = options.jobs.min(todo.len()).max(1);
     let threads = (options.threads / jobs).max(1);
     let queue = Mutex::new(todo);
-    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    let failure: Mutex<Option<crate::Error>> = Mutex::new(None);
     let ran = std::sync::atomic::AtomicUsize::new(0);
     std::thread::scope(|scope| {
         for _ in 0..jobs {
@@ -702,8 +697,12 @@ pub fn reproduce(
                         }
                         Ok(false) => return,
                         Err(e) => {
-                            *failure.lock().unwrap() =
-                                Some(e.context(format!("run {}", cell.dir_name())));
+                            *failure.lock().unwrap() = Some(match e {
+                                crate::Error::Failed(why) => {
+                                    crate::Error::Failed(format!("run {}: {why}", cell.dir_name()))
+                                }
+                                other => other,
+                            });
                             return;
                         }
                     }
@@ -715,7 +714,8 @@ pub fn reproduce(
         return Err(e);
     }
     if stop.load(Ordering::Relaxed) {
-        return Err(SweepStopped.into());
+        // The finished runs are kept; the others resume when the command runs again.
+        return Err(crate::error::Stopped { done: None }.into());
     }
     report.ran = ran.into_inner();
     let runs = finished_runs(experiment, options)?;
@@ -729,7 +729,7 @@ pub fn reproduce(
         report::csv(experiment, &table),
     )?;
     report.figures =
-        report::experiment_figures(experiment, &runs, &options.out).map_err(anyhow::Error::msg)?;
+        report::experiment_figures(experiment, &runs, &options.out).map_err(crate::Error::Failed)?;
     Ok(report)
 }
 
@@ -737,12 +737,12 @@ pub fn reproduce(
 pub fn finished_runs(
     experiment: &Experiment,
     options: &SweepOptions,
-) -> anyhow::Result<Vec<(Cell, Curves)>> {
+) -> crate::Result<Vec<(Cell, Curves)>> {
     let mut runs = Vec::new();
     for cell in experiment.cells(options.seeds) {
         let path = finished(options, &cell);
         if path.exists() {
-            runs.push((cell, Curves::read(&path).map_err(anyhow::Error::msg)?));
+            runs.push((cell, Curves::read(&path).map_err(crate::Error::Failed)?));
         }
     }
     Ok(runs)

@@ -31,11 +31,11 @@ pub struct Trace {
 }
 
 /// Plays `episodes` episodes of `run_dir`'s policy with `sets` applied to its config.
-pub fn trace(run_dir: &Path, episodes: usize, seed: u64, sets: &[String]) -> anyhow::Result<Trace> {
+pub fn trace(run_dir: &Path, episodes: usize, seed: u64, sets: &[String]) -> crate::Result<Trace> {
     let config = apply_sets(&run_config(run_dir)?, sets)?;
     let (env, network, params, _, _) = policy_of(run_dir, &config)?;
     let AnyEnv::Pocman(mut env) = env else {
-        anyhow::bail!(
+        crate::fail!(
             "trace draws Pocman mazes; this run's env is `{}`",
             config.env.id
         );

@@ -149,7 +149,7 @@ pub fn verify(
     scratch: &Path,
     threads: usize,
     stop: &AtomicBool,
-) -> anyhow::Result<Verdict> {
+) -> crate::Result<Verdict> {
     let recorded = metrics_text(dir)?;
     let path = dir.join("config.toml");
     let text = std::fs::read_to_string(&path)

@@ -162,5 +162,5 @@ fn main() -> anyhow::Result<()> {
         }
         run.learner_mut().step(&views);
     }
-    run.finish()
+    Ok(run.finish()?)
 }

@@ -2,6 +2,8 @@
 //! experiments and reports them.
 //!
 //! * [`error`]: the typed errors, each with its exit code.
+//! * [`launch`]: training one run from the command line (new or resumed), [`tools`]: the
+//!   subcommands, [`ui`]: progress bars and lines.
 //! * [`config`]: the typed sections of every crate, composed from `configs/<env>.toml` or a
 //!   user's file, `--set` overrides and flags.
 //! * [`run`]: the run directory and the single-process training path (`--actors 0`), in
@@ -19,13 +21,16 @@ pub mod config;
 pub mod error;
 pub mod eval;
 pub mod experiment;
+pub mod launch;
 pub mod processes;
 pub mod report;
 pub mod run;
 pub mod soak;
 pub mod stats;
 pub mod sweep;
+pub mod tools;
 pub mod trace;
+pub mod ui;
 pub mod verify;
 
 pub use error::{Error, Result};

@@ -49,7 +49,8 @@ pub fn create_run_dir(dir: &Path, config: &RunConfig) -> crate::Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| usage(e.to_string()))?;
     let text = toml::to_string(config)?;
     let path = dir.join("config.toml");
-    std::fs::write(&path, text).map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
+    std::fs::write(&path, text)
+        .map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
     Ok(())
 }
 

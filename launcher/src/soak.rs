@@ -245,8 +245,8 @@ fn chaos(
 /// The deterministic columns of a run's metrics, one string per iteration.
 fn deterministic_rows(dir: &Path) -> crate::Result<Vec<String>> {
     let path = dir.join("metrics.csv");
-    let text =
-        std::fs::read_to_string(&path).map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
     let columns: Vec<usize> = DETERMINISTIC_COLUMNS

@@ -207,8 +207,8 @@ fn cell_config(
 /// A finished run's `config.toml` as a table.
 fn read_config(dir: &Path) -> crate::Result<toml::Table> {
     let path = dir.join("config.toml");
-    let text =
-        std::fs::read_to_string(&path).map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
     text.parse::<toml::Table>()
         .map_err(|e| crate::Error::failed(format!("{}: {}", path.display(), e.message())))
 }
@@ -728,8 +728,8 @@ pub fn reproduce(
         options.out.join("table.csv"),
         report::csv(experiment, &table),
     )?;
-    report.figures =
-        report::experiment_figures(experiment, &runs, &options.out).map_err(crate::Error::Failed)?;
+    report.figures = report::experiment_figures(experiment, &runs, &options.out)
+        .map_err(crate::Error::Failed)?;
     Ok(report)
 }
 

@@ -211,6 +211,8 @@ impl Processes {
             std::thread::sleep(Duration::from_millis(10));
         };
         let mut child = self.children[which.0].take().expect("a child");
+        // Reaped by `try_wait` already; this returns its status at once.
+        let _ = child.wait();
         let mut stderr = String::new();
         if let Some(mut pipe) = child.stderr.take() {
             let _ = pipe.read_to_string(&mut stderr);

@@ -1,0 +1,267 @@
+//! Training one run from the command line: a new run (its config composed, its directory
+//! and `launch.toml` written) or a resumed one (`--resume DIR`), in one process or as
+//! supervised processes, with the run directory locked for as long as it runs.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use learner::Algo;
+use learner::metrics::ProgressLine;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ConfigError, Overrides, RunConfig, compose};
+use crate::error::{Result, Stopped};
+use crate::processes::{ProcessOptions, run_processes};
+use crate::run::{create_run_dir, default_run_dir, train_in_process_until};
+use crate::ui::Reporter;
+
+/// What the command line says about the run (the `launcher` flags without a subcommand).
+#[derive(Clone, Debug, Default)]
+pub struct LaunchArgs {
+    pub actors: Option<usize>,
+    pub env: Option<String>,
+    pub algo: Option<Algo>,
+    pub iterations: Option<u64>,
+    pub seed: Option<u64>,
+    pub config: Option<PathBuf>,
+    pub sets: Vec<String>,
+    pub actor_cmd: Option<PathBuf>,
+    pub run_dir: Option<PathBuf>,
+    pub threads: Option<u64>,
+    pub resume: Option<PathBuf>,
+}
+
+/// How a run was launched, kept in its directory so that `--resume` can do it again.
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Launch {
+    actors: usize,
+    actor_cmd: Option<PathBuf>,
+    /// The iceoryx2 run id of the multi-process mode.
+    run_id: Option<String>,
+}
+
+const LAUNCH_FILE: &str = "launch.toml";
+
+/// Holds an exclusive `flock` on `DIR/.lock` for as long as the file stays open (the kernel
+/// drops it when the process dies), waiting for another holder with a message.
+fn lock_run_dir(dir: &Path) -> Result<std::fs::File> {
+    use std::os::fd::AsRawFd;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(dir.join(".lock"))?;
+    // SAFETY: flock(2) on a descriptor we own.
+    let free = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0;
+    if !free {
+        protocol::tell!("waiting for the process still using {}", dir.display());
+        // SAFETY: as above, blocking.
+        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) } != 0 {
+            crate::fail!("cannot lock {}", dir.join(".lock").display());
+        }
+    }
+    Ok(file)
+}
+
+/// The last line of `path` that says something, for an error message.
+fn last_line(path: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(path).ok()?;
+    text.lines()
+        .rev()
+        .find(|l| !l.trim().is_empty())
+        .map(str::to_string)
+}
+
+/// `--actor-cmd` must name an executable file: found out before anything is created, not as
+/// an OS error from the first spawn.
+fn check_actor_cmd(cmd: &Path) -> std::result::Result<(), ConfigError> {
+    use std::os::unix::fs::PermissionsExt;
+    let why = match std::fs::metadata(cmd) {
+        Err(e) => e.to_string(),
+        Ok(m) if !m.is_file() => "not a file".into(),
+        Ok(m) if m.permissions().mode() & 0o111 == 0 => "not executable".into(),
+        Ok(_) => return Ok(()),
+    };
+    Err(ConfigError(format!("--actor-cmd {}: {why}", cmd.display())))
+}
+
+pub fn launch(cli: &LaunchArgs, stop: &AtomicBool) -> Result<()> {
+    let (config, dir, launch, resume) = match &cli.resume {
+        Some(dir) => {
+            let path = dir.join("config.toml");
+            if !dir.is_dir() {
+                return Err(
+                    ConfigError(format!("--resume {}: no such directory", dir.display())).into(),
+                );
+            }
+            let text = std::fs::read_to_string(&path).map_err(|e| {
+                ConfigError(format!(
+                    "--resume {}: not a run directory ({}: {e})",
+                    dir.display(),
+                    path.display()
+                ))
+            })?;
+            let mut config: RunConfig = toml::from_str(&text)
+                .map_err(|e| ConfigError(format!("{}: {}", path.display(), e.message().trim())))?;
+            if let Some(n) = cli.iterations {
+                config.run.iterations = n;
+            }
+            let launch: Launch = match std::fs::read_to_string(dir.join(LAUNCH_FILE)) {
+                Ok(text) => toml::from_str(&text).map_err(|e| {
+                    ConfigError(format!(
+                        "{}: {}",
+                        dir.join(LAUNCH_FILE).display(),
+                        e.message().trim()
+                    ))
+                })?,
+                Err(_) => Launch::default(),
+            };
+            let launch = Launch {
+                actors: cli.actors.unwrap_or(launch.actors),
+                actor_cmd: cli.actor_cmd.clone().or(launch.actor_cmd),
+                run_id: launch.run_id,
+            };
+            if let Some(cmd) = &launch.actor_cmd {
+                check_actor_cmd(cmd)?;
+            }
+            (config, dir.clone(), launch, true)
+        }
+        None => {
+            let mut overrides = Overrides {
+                env: cli.env.clone(),
+                sets: cli.sets.clone(),
+                algo: cli.algo,
+                iterations: cli.iterations,
+                seed: cli.seed,
+                custom_actor: cli.actor_cmd.is_some(),
+                ..Overrides::default()
+            };
+            if let Some(path) = &cli.config {
+                overrides = overrides.with_config_file(path)?;
+            }
+            if let Some(cmd) = &cli.actor_cmd {
+                check_actor_cmd(cmd)?;
+            }
+            let config = compose(&overrides)?;
+            let dir = cli
+                .run_dir
+                .clone()
+                .unwrap_or_else(|| default_run_dir(&config));
+            create_run_dir(&dir, &config)?;
+            let actors = cli.actors.unwrap_or(0);
+            let launch = Launch {
+                actors: if cli.actor_cmd.is_some() {
+                    actors.max(1)
+                } else {
+                    actors
+                },
+                actor_cmd: cli
+                    .actor_cmd
+                    .as_ref()
+                    .map(|p| std::path::absolute(p).unwrap_or_else(|_| p.clone())),
+                run_id: (actors > 0 || cli.actor_cmd.is_some()).then(crate::processes::new_run_id),
+            };
+            let path = dir.join(LAUNCH_FILE);
+            std::fs::write(&path, toml::to_string(&launch)?)
+                .map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
+            (config, dir, launch, false)
+        }
+    };
+    // One process per run directory: a run resumed while an old learner of it is still
+    // writing its last checkpoint (a sweep killed and restarted at once) would interleave.
+    let _lock = lock_run_dir(&dir)?;
+    let resume_hint = format!("resume with: launcher --resume {}", dir.display());
+    protocol::say!(
+        "run {}  env {}  algo {}  seed {}  iterations {}{}",
+        dir.display(),
+        config.env.id,
+        config.algorithm.algo.name(),
+        config.run.seed,
+        config.run.iterations,
+        if resume { "  (resumed)" } else { "" }
+    );
+    let done = if resume {
+        learner::checkpoint::CheckpointDir::new(&dir, config.checkpoint.keep)
+            .iterations()
+            .ok()
+            .and_then(|all| all.last().copied())
+            .unwrap_or(0)
+    } else {
+        0
+    };
+    let reporter = Reporter::new(config.run.iterations, done);
+    if launch.actors > 0 || launch.actor_cmd.is_some() {
+        let run_id = launch
+            .run_id
+            .clone()
+            .unwrap_or_else(crate::processes::new_run_id);
+        protocol::say!(
+            "run id {run_id}: learner and {} actor processes",
+            launch.actors.max(1)
+        );
+        let options = ProcessOptions {
+            run_id: &run_id,
+            actors: launch.actors.max(1),
+            actor_cmd: launch.actor_cmd.as_deref(),
+            iterations: config.run.iterations,
+            resume,
+            restarts: crate::processes::RestartPolicy::default(),
+        };
+        let report = run_processes(&dir, &options, stop, |r| match r {
+            crate::processes::Report::Progress(p) => reporter.report(p),
+            crate::processes::Report::Line(line) => reporter.line(line, false),
+            crate::processes::Report::Notice(line) => reporter.line(line, true),
+        })?;
+        reporter.finish();
+        if stop.load(Ordering::Relaxed) {
+            return Err(stopped_run(&dir, &resume_hint));
+        }
+        if !report.learner.success() {
+            let why = last_line(&dir.join("learner.log"))
+                .map(|l| format!(": {l}"))
+                .unwrap_or_default();
+            // The learner's "aborted" code: the same slot would fail again after a resume.
+            if report.learner.code() == Some(3) {
+                crate::fail!("the run aborted{why}");
+            }
+            crate::fail!(
+                "the learner exited ({}){why}; the actors are stopped and the run's shared memory removed; {resume_hint}",
+                report.learner,
+            );
+        }
+        protocol::say!(
+            "metrics in {} (actor processes {:?}, restarts {})",
+            dir.join("metrics.csv").display(),
+            report.actor_pids,
+            report.actor_restarts
+        );
+        return Ok(());
+    }
+    let threads = cli.threads.map_or_else(
+        || std::thread::available_parallelism().map_or(2, |n| n.get()),
+        |n| n as usize,
+    );
+    let iterations = config.run.iterations;
+    train_in_process_until(&config, &dir, threads, resume, stop, |m, d| {
+        reporter.report(&ProgressLine::new(m, d, iterations))
+    })?;
+    reporter.finish();
+    protocol::say!("metrics in {}", dir.join("metrics.csv").display());
+    if stop.load(Ordering::Relaxed) {
+        return Err(stopped_run(&dir, &resume_hint));
+    }
+    Ok(())
+}
+
+/// The error of a stopped run in `dir`, after printing how to resume it if there is
+/// anything to resume.
+fn stopped_run(dir: &std::path::Path, resume_hint: &str) -> crate::Error {
+    // Rows of metrics.csv after its header: the iterations completed.
+    let done = std::fs::read_to_string(dir.join("metrics.csv"))
+        .map_or(0, |m| m.lines().count().saturating_sub(1) as u64);
+    if done > 0 {
+        protocol::say!("{resume_hint}");
+    }
+    Stopped { done: Some(done) }.into()
+}

@@ -2,6 +2,8 @@
 //! epsilon 1e-8; thesis Appendix B): VPG's policy step, COPS-GD's least-squares fit of (w, v)
 //! and the compatible baseline's fit of v.
 
+use crate::checkpoint::{CheckpointError, TensorReader, TensorWriter};
+
 pub const BETA1: f64 = 0.9;
 pub const BETA2: f64 = 0.999;
 pub const EPSILON: f64 = 1e-8;
@@ -40,6 +42,23 @@ impl Adam {
             *v = BETA2 * *v + (1.0 - BETA2) * g * g;
             *x += rate * (*m / c1) / ((*v / c2).sqrt() + EPSILON);
         }
+    }
+}
+
+impl Adam {
+    /// Writes its moments into a checkpoint; the step count goes into the sidecar.
+    pub fn save(&self, out: &mut TensorWriter) {
+        out.vector("optimizer.adam_m", &self.m);
+        out.vector("optimizer.adam_v", &self.v);
+    }
+
+    /// The Adam a checkpoint holds, after `steps` steps.
+    pub fn load(steps: u64, input: &TensorReader<'_>) -> Result<Self, CheckpointError> {
+        Ok(Self {
+            m: input.required("optimizer.adam_m")?,
+            v: input.required("optimizer.adam_v")?,
+            steps,
+        })
     }
 }
 

@@ -14,6 +14,7 @@ use protocol::{Draw, Network, StreamRng};
 
 use crate::adam::Adam;
 use crate::batch::IterationBatch;
+use crate::checkpoint::{CheckpointError, TensorReader, TensorWriter};
 use crate::config::{BaselineFit, BaselineKind};
 
 /// A baseline and what it carries from one iteration to the next.
@@ -91,6 +92,48 @@ impl Baseline {
                 }
             }
         }
+    }
+}
+
+impl Baseline {
+    /// Writes its state into a checkpoint (`baseline.linear` or `baseline.compatible_v`);
+    /// returns the kind the checkpoint's metadata records.
+    pub fn save(&self, out: &mut TensorWriter) -> &'static str {
+        match self {
+            Baseline::None => "none",
+            Baseline::Linear { coefficients } => {
+                if let Some(c) = coefficients {
+                    out.vector("baseline.linear", c);
+                }
+                "linear"
+            }
+            Baseline::Compatible { v, fit } => {
+                out.vector("baseline.compatible_v", v);
+                match fit {
+                    BaselineFit::Current => "compatible-current",
+                    BaselineFit::Previous => "compatible-previous",
+                }
+            }
+        }
+    }
+
+    /// The baseline of the kind `kind` a checkpoint holds.
+    pub fn load(kind: &str, input: &TensorReader<'_>) -> Result<Self, CheckpointError> {
+        Ok(match kind {
+            "none" => Baseline::None,
+            "linear" => Baseline::Linear {
+                coefficients: input.vector("baseline.linear")?,
+            },
+            "compatible-current" | "compatible-previous" => Baseline::Compatible {
+                v: input.required("baseline.compatible_v")?,
+                fit: if kind == "compatible-current" {
+                    BaselineFit::Current
+                } else {
+                    BaselineFit::Previous
+                },
+            },
+            other => return Err(input.error(format!("unknown baseline `{other}`"))),
+        })
     }
 }
 

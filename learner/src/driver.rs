@@ -7,6 +7,7 @@ use protocol::{EnvSpec, Network, NetworkConfig, SlotBatchView, stream_rng};
 use crate::adam::Adam;
 use crate::baseline::Baseline;
 use crate::batch::{IterationBatch, center};
+use crate::checkpoint::{CheckpointError, TensorReader, TensorWriter};
 use crate::config::{Algo, AlgorithmConfig, DiscountFrom, SamplingConfig};
 use crate::es::Strategy;
 use crate::metrics::TrainMetrics;
@@ -45,13 +46,129 @@ pub struct Learner {
     policy_version: u64,
     env_steps: u64,
     baseline: Baseline,
-    dual_warm: (f64, f64),
     non_finite_updates: u64,
-    adam: Option<Adam>,
-    strategy: Option<Strategy>,
-    /// The evolution strategies' current generation (on the f32 grid), and its iteration.
-    population: Vec<f64>,
-    population_for: Option<u64>,
+    algo: AlgoState,
+    /// The evolution strategies' current generation (its iteration, and the candidates on
+    /// the f32 grid): what the weights message of that iteration carries.
+    generation: Option<(u64, Vec<f64>)>,
+}
+
+/// What an algorithm carries from one iteration to the next besides the parameters and the
+/// baseline: one variant per kind of algorithm, so none sees another's state.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AlgoState {
+    /// The gradient methods' update state.
+    Update(UpdateState),
+    /// CEM and CMA-ES: the search distribution.
+    Search(Strategy),
+}
+
+/// The state of a gradient method's update.
+#[derive(Clone, Debug, PartialEq)]
+pub enum UpdateState {
+    /// COPS-CG and COPS-GD: the dual's last solution (eta, omega), its next warm start.
+    Cops { dual_warm: (f64, f64) },
+    /// TRPO, TRPO+entropy, TNPG and RWR carry nothing.
+    Stateless,
+    /// VPG: Adam's moments and step count.
+    Vpg(Adam),
+}
+
+/// What an [`AlgoState`] adds to a checkpoint's sidecar (its vectors are tensors).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct AlgoCounters {
+    pub adam_steps: Option<u64>,
+    pub es: Option<crate::es::Counters>,
+}
+
+impl AlgoState {
+    /// The state `config`'s algorithm starts from, at `params`.
+    fn new(config: &AlgorithmConfig, params: &[f64]) -> Self {
+        if let Some(strategy) = Strategy::for_config(config, params) {
+            return Self::Search(strategy);
+        }
+        Self::Update(match config.algo {
+            Algo::CopsCg | Algo::CopsGd => UpdateState::Cops {
+                dual_warm: (1.0, 0.0),
+            },
+            Algo::Vpg => UpdateState::Vpg(Adam::new(params.len())),
+            // The TRPO family and RWR (CEM and CMA-ES have their strategy).
+            _ => UpdateState::Stateless,
+        })
+    }
+
+    /// Whether `saved` (from a checkpoint) is a state of this one's kind over `n` parameters.
+    fn fits(&self, saved: &AlgoState, n: usize) -> bool {
+        use UpdateState::*;
+        match (self, saved) {
+            (Self::Update(Cops { .. }), Self::Update(Cops { dual_warm })) => {
+                dual_warm.0.is_finite() && dual_warm.1.is_finite()
+            }
+            (Self::Update(Stateless), Self::Update(Stateless)) => true,
+            (Self::Update(Vpg(_)), Self::Update(Vpg(adam))) => {
+                adam.m.len() == n && adam.v.len() == n
+            }
+            (Self::Search(a), Self::Search(b)) => a.fits(b, n),
+            _ => false,
+        }
+    }
+
+    /// Writes its tensors into a checkpoint; returns what goes into the sidecar.
+    pub fn save(&self, out: &mut TensorWriter) -> AlgoCounters {
+        match self {
+            Self::Update(UpdateState::Cops { dual_warm }) => {
+                out.vector("dual.warm_start", &[dual_warm.0, dual_warm.1]);
+                AlgoCounters::default()
+            }
+            Self::Update(UpdateState::Stateless) => AlgoCounters::default(),
+            Self::Update(UpdateState::Vpg(adam)) => {
+                adam.save(out);
+                AlgoCounters {
+                    adam_steps: Some(adam.steps),
+                    es: None,
+                }
+            }
+            Self::Search(strategy) => AlgoCounters {
+                adam_steps: None,
+                es: Some(strategy.save(out)),
+            },
+        }
+    }
+
+    /// The state of `algo` over `n` parameters a checkpoint holds.
+    pub fn load(
+        algo: Algo,
+        counters: AlgoCounters,
+        input: &TensorReader<'_>,
+        n: usize,
+    ) -> Result<Self, CheckpointError> {
+        Ok(match algo {
+            Algo::CopsCg | Algo::CopsGd => {
+                let warm = input.required("dual.warm_start")?;
+                let [eta, omega] = warm[..] else {
+                    return Err(input.error("`dual.warm_start` needs 2 values"));
+                };
+                Self::Update(UpdateState::Cops {
+                    dual_warm: (eta, omega),
+                })
+            }
+            Algo::Trpo | Algo::TrpoEnt | Algo::Tnpg | Algo::Rwr => {
+                Self::Update(UpdateState::Stateless)
+            }
+            Algo::Vpg => {
+                let steps = counters
+                    .adam_steps
+                    .ok_or_else(|| input.error("a VPG checkpoint without `adam_steps`"))?;
+                Self::Update(UpdateState::Vpg(Adam::load(steps, input)?))
+            }
+            Algo::Cem | Algo::CmaEs => {
+                let es = counters.es.ok_or_else(|| {
+                    input.error("an evolution strategy's checkpoint without `es`")
+                })?;
+                Self::Search(Strategy::load(es, input, n)?)
+            }
+        })
+    }
 }
 
 /// Everything of a [`Learner`] that changes from one iteration to the next: what a
@@ -65,13 +182,8 @@ pub struct LearnerState {
     pub policy_version: u64,
     pub env_steps: u64,
     pub baseline: Baseline,
-    /// The dual's warm start (eta, omega).
-    pub dual_warm: (f64, f64),
     pub non_finite_updates: u64,
-    /// VPG's optimiser (None for the other algorithms).
-    pub adam: Option<Adam>,
-    /// CEM's or CMA-ES's state (None for the gradient methods).
-    pub strategy: Option<Strategy>,
+    pub algo: AlgoState,
 }
 
 /// Rounds to the f32 grid the weights message carries.
@@ -98,7 +210,7 @@ impl Learner {
         );
         to_f32_grid(&mut params);
         let baseline = Baseline::new(config.baseline, config.baseline_fit, network.n_params());
-        let strategy = Strategy::for_config(&config, &params);
+        let algo = AlgoState::new(&config, &params);
         Ok(Self {
             spec,
             sampling,
@@ -108,12 +220,9 @@ impl Learner {
             policy_version: 0,
             env_steps: 0,
             baseline,
-            dual_warm: (1.0, 0.0),
             non_finite_updates: 0,
-            adam: (config.algo == Algo::Vpg).then(|| Adam::new(network.n_params())),
-            strategy,
-            population: Vec::new(),
-            population_for: None,
+            algo,
+            generation: None,
             config,
             network,
         })
@@ -127,10 +236,8 @@ impl Learner {
             policy_version: self.policy_version,
             env_steps: self.env_steps,
             baseline: self.baseline.clone(),
-            dual_warm: self.dual_warm,
             non_finite_updates: self.non_finite_updates,
-            adam: self.adam.clone(),
-            strategy: self.strategy.clone(),
+            algo: self.algo.clone(),
         }
     }
 
@@ -160,40 +267,17 @@ impl Learner {
         if !fits {
             return Err("its baseline does not match the config's".into());
         }
-        let adam_fits = match (&self.adam, &state.adam) {
-            (None, None) => true,
-            (Some(_), Some(adam)) => adam.m.len() == n && adam.v.len() == n,
-            _ => false,
-        };
-        if !adam_fits {
-            return Err("its optimiser state does not match the algorithm's".into());
-        }
-        let strategy_fits = match (&self.strategy, &state.strategy) {
-            (None, None) => true,
-            (Some(Strategy::Cem(a)), Some(Strategy::Cem(b))) => {
-                a.settings == b.settings && b.mean.len() == n && b.std.len() == n
-            }
-            (Some(Strategy::CmaEs(a)), Some(Strategy::CmaEs(b))) => {
-                a.constants == b.constants && b.mean.len() == n
-            }
-            _ => false,
-        };
-        if !strategy_fits {
-            return Err("its evolution strategy does not match the config's".into());
-        }
-        if !(state.dual_warm.0.is_finite() && state.dual_warm.1.is_finite()) {
-            return Err("a non-finite dual warm start".into());
+        if !self.algo.fits(&state.algo, n) {
+            return Err("its algorithm's state does not match the config's".into());
         }
         self.params = state.params;
         self.iteration = state.iteration;
         self.policy_version = state.policy_version;
         self.env_steps = state.env_steps;
         self.baseline = state.baseline;
-        self.dual_warm = state.dual_warm;
         self.non_finite_updates = state.non_finite_updates;
-        self.adam = state.adam;
-        self.strategy = state.strategy;
-        self.population_for = None;
+        self.algo = state.algo;
+        self.generation = None;
         Ok(())
     }
 
@@ -240,20 +324,32 @@ impl Learner {
     /// generation (from the stream at `(seed, ES, iteration)`, so asking again after a
     /// resume gives the same candidates). A no-op for the gradient methods.
     pub fn begin_iteration(&mut self) {
-        if let Some(strategy) = &self.strategy
-            && self.population_for != Some(self.iteration)
+        if let AlgoState::Search(strategy) = &self.algo
+            && self.generation.as_ref().map(|g| g.0) != Some(self.iteration)
         {
             let mut population =
                 strategy.ask(&mut stream_rng(self.seed, &[ES_STREAM, self.iteration]));
             to_f32_grid(&mut population);
-            self.population = population;
-            self.population_for = Some(self.iteration);
+            self.generation = Some((self.iteration, population));
         }
+    }
+
+    /// The evolution strategy, if the algorithm is one.
+    fn strategy(&self) -> Option<&Strategy> {
+        match &self.algo {
+            AlgoState::Search(strategy) => Some(strategy),
+            AlgoState::Update(_) => None,
+        }
+    }
+
+    /// The current generation's candidates, back to back (empty before `begin_iteration`).
+    fn population(&self) -> &[f64] {
+        self.generation.as_ref().map_or(&[], |(_, p)| p)
     }
 
     /// Slots of the next iteration: `sampling.slots`, or fewer when a population is smaller.
     pub fn slots(&self) -> usize {
-        match &self.strategy {
+        match self.strategy() {
             Some(s) => self.sampling.slots.min(s.population()).max(1),
             None => self.sampling.slots,
         }
@@ -261,7 +357,7 @@ impl Learner {
 
     /// The candidates slot `slot` evaluates: contiguous ranges in candidate order.
     fn candidate_range(&self, slot: u32) -> Option<(u32, u32)> {
-        let strategy = self.strategy.as_ref()?;
+        let strategy = self.strategy()?;
         let (pop, slots) = (strategy.population(), self.slots());
         let at = |j: usize| (j * pop / slots) as u32;
         Some((at(slot as usize), at(slot as usize + 1)))
@@ -282,7 +378,7 @@ impl Learner {
 
     /// The weights message of the next iteration: the parameters, or the generation.
     pub fn weights(&self) -> Weights {
-        match &self.strategy {
+        match self.strategy() {
             None => Weights {
                 policy_version: self.policy_version,
                 iteration: self.iteration,
@@ -291,7 +387,7 @@ impl Learner {
             },
             Some(strategy) => {
                 debug_assert_eq!(
-                    self.population_for,
+                    self.generation.as_ref().map(|g| g.0),
                     Some(self.iteration),
                     "begin_iteration first"
                 );
@@ -299,7 +395,7 @@ impl Learner {
                     policy_version: self.policy_version,
                     iteration: self.iteration,
                     n_candidates: strategy.population() as u32,
-                    params: self.population.iter().map(|&p| p as f32).collect(),
+                    params: self.population().iter().map(|&p| p as f32).collect(),
                 }
             }
         }
@@ -344,7 +440,7 @@ impl Learner {
                 .get(e + 1)
                 .map_or(batch.actions.len(), |&s| s as usize);
             let c = begin as usize + e;
-            check(&self.population[c * p..(c + 1) * p], from, to)
+            check(&self.population()[c * p..(c + 1) * p], from, to)
                 .map_err(|why| format!("candidate {c}: {why}"))?;
         }
         Ok(())
@@ -353,9 +449,17 @@ impl Learner {
     /// Runs one iteration's update on `slots` (in slot order) and returns its metrics.
     pub fn step(&mut self, slots: &[SlotBatchView<'_>]) -> TrainMetrics {
         self.env_steps += slots.iter().map(|s| s.n_steps() as u64).sum::<u64>();
-        if self.strategy.is_some() {
-            return self.step_generation(slots);
+        match self.algo {
+            AlgoState::Search(_) => self.step_generation(slots),
+            AlgoState::Update(_) => self.step_update(slots),
         }
+    }
+
+    /// A gradient method's iteration: returns, baseline, advantages, the update.
+    fn step_update(&mut self, slots: &[SlotBatchView<'_>]) -> TrainMetrics {
+        let AlgoState::Update(state) = &mut self.algo else {
+            return self.step_generation(slots);
+        };
         let iteration = self.iteration;
         let truncate = self
             .sampling
@@ -405,50 +509,37 @@ impl Learner {
             forward: &mut forward,
             probs_old: &probs_old,
         };
-        let outcome = match self.config.algo {
-            Algo::CopsCg => {
+        let outcome = match state {
+            UpdateState::Cops { dual_warm } => {
+                // COPS-GD fits w by Adam instead of conjugate gradient.
+                let given_w = (self.config.algo == Algo::CopsGd).then(|| {
+                    let settings = cops_gd::FitSettings {
+                        l2: self.config.cops_gd_l2,
+                        ..cops_gd::FitSettings::default()
+                    };
+                    cops_gd::fit(
+                        &self.network,
+                        &self.params,
+                        &batch.inputs,
+                        &batch.actions,
+                        &advantages,
+                        settings,
+                        &mut stream_rng(self.seed, &[COPS_GD_STREAM, iteration]),
+                    )
+                    .0
+                });
                 let (outcome, warm) =
-                    cops_cg::step(&mut input, &self.config, &entropies, self.dual_warm);
+                    cops_cg::step_with(&mut input, &self.config, &entropies, *dual_warm, given_w);
                 if warm.0.is_finite() && warm.1.is_finite() {
-                    self.dual_warm = warm;
+                    *dual_warm = warm;
                 }
                 outcome
             }
-            Algo::CopsGd => {
-                let settings = cops_gd::FitSettings {
-                    l2: self.config.cops_gd_l2,
-                    ..cops_gd::FitSettings::default()
-                };
-                let (w, _) = cops_gd::fit(
-                    &self.network,
-                    &self.params,
-                    &batch.inputs,
-                    &batch.actions,
-                    &advantages,
-                    settings,
-                    &mut stream_rng(self.seed, &[COPS_GD_STREAM, iteration]),
-                );
-                let (outcome, warm) = cops_cg::step_with(
-                    &mut input,
-                    &self.config,
-                    &entropies,
-                    self.dual_warm,
-                    Some(w),
-                );
-                if warm.0.is_finite() && warm.1.is_finite() {
-                    self.dual_warm = warm;
-                }
-                outcome
+            UpdateState::Stateless if self.config.algo == Algo::Rwr => {
+                rwr::step(&mut input, entropy_old)
             }
-            Algo::Trpo | Algo::TrpoEnt | Algo::Tnpg => {
-                trpo::step(&mut input, &self.config, entropy_old)
-            }
-            Algo::Vpg => {
-                let adam = self.adam.as_mut().expect("VPG learners carry Adam");
-                vpg::step(&mut input, &self.config, adam, entropy_old)
-            }
-            Algo::Rwr => rwr::step(&mut input, entropy_old),
-            Algo::Cem | Algo::CmaEs => unreachable!("generations go through step_generation"),
+            UpdateState::Stateless => trpo::step(&mut input, &self.config, entropy_old),
+            UpdateState::Vpg(adam) => vpg::step(&mut input, &self.config, adam, entropy_old),
         };
         drop(forward);
         if outcome.non_finite {
@@ -492,6 +583,13 @@ impl Learner {
     /// An evolution strategy's generation: fitness is each candidate's discounted return,
     /// told in candidate order; the policy becomes the distribution's mean.
     fn step_generation(&mut self, slots: &[SlotBatchView<'_>]) -> TrainMetrics {
+        let AlgoState::Search(strategy) = &mut self.algo else {
+            return self.step_update(slots);
+        };
+        let population = self
+            .generation
+            .as_ref()
+            .map_or(&[][..], |(_, p)| p.as_slice());
         let iteration = self.iteration;
         let batch = IterationBatch::assemble(slots, None);
         let rollout = batch.rollout_stats(self.spec.discount);
@@ -508,18 +606,17 @@ impl Learner {
         let mut entropy_sum = 0.0;
         for e in 0..batch.n_episodes() {
             let steps = batch.episode(e);
-            let params = &self.population[e * p..(e + 1) * p];
+            let params = &population[e * p..(e + 1) * p];
             let fwd = self
                 .network
                 .forward(params, &batch.inputs[steps.start * d..steps.end * d]);
             entropy_sum += fwd.probs().chunks_exact(a).map(entropy).sum::<f64>();
         }
         let entropy_old = entropy_sum / batch.len().max(1) as f64;
-        let strategy = self.strategy.as_mut().expect("an evolution strategy");
         let complete = fitness.len() == strategy.population();
         let mut accepted = false;
         if complete {
-            strategy.tell(&self.population, &fitness);
+            strategy.tell(population, &fitness);
             let mut mean = strategy.mean().to_vec();
             to_f32_grid(&mut mean);
             if mean.iter().all(|v| v.is_finite()) {

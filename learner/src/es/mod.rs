@@ -21,9 +21,10 @@ pub(crate) mod tests {
     }
 }
 
+use crate::checkpoint::{CheckpointError, TensorReader, TensorWriter};
 use crate::config::{Algo, AlgorithmConfig};
 use cem::{Cem, CemSettings};
-use cmaes::CmaEs;
+use cmaes::{CmaEs, Constants, Covariance};
 
 /// The evolution strategy a learner runs, with its state.
 #[derive(Clone, Debug, PartialEq)]
@@ -83,5 +84,141 @@ impl Strategy {
             Self::Cem(s) => &s.mean,
             Self::CmaEs(s) => &s.mean,
         }
+    }
+}
+
+/// A strategy's settings and counters, which a checkpoint keeps in its sidecar (its vectors
+/// and matrices are tensors).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, tag = "kind", rename_all = "kebab-case")]
+pub enum Counters {
+    Cem {
+        n_samples: usize,
+        elite_frac: f64,
+        init_std: f64,
+        extra_std: f64,
+        extra_decay: f64,
+        generation: u64,
+    },
+    CmaEs {
+        lambda: usize,
+        separable: bool,
+        evaluations: u64,
+        eigen_evaluations: u64,
+        generation: u64,
+    },
+}
+
+impl Strategy {
+    /// Whether `saved` (from a checkpoint) is a state of this strategy over `n` parameters.
+    pub fn fits(&self, saved: &Strategy, n: usize) -> bool {
+        match (self, saved) {
+            (Self::Cem(a), Self::Cem(b)) => {
+                a.settings == b.settings && b.mean.len() == n && b.std.len() == n
+            }
+            (Self::CmaEs(a), Self::CmaEs(b)) => a.constants == b.constants && b.mean.len() == n,
+            _ => false,
+        }
+    }
+
+    /// Writes its vectors and matrices into a checkpoint; returns its counters for the sidecar.
+    pub fn save(&self, out: &mut TensorWriter) -> Counters {
+        match self {
+            Self::Cem(c) => {
+                out.vector("es.cem.mean", &c.mean);
+                out.vector("es.cem.std", &c.std);
+                Counters::Cem {
+                    n_samples: c.settings.n_samples,
+                    elite_frac: c.settings.elite_frac,
+                    init_std: c.settings.init_std,
+                    extra_std: c.settings.extra_std,
+                    extra_decay: c.settings.extra_decay,
+                    generation: c.generation,
+                }
+            }
+            Self::CmaEs(c) => {
+                out.vector("es.cma.mean", &c.mean);
+                out.vector("es.cma.sigma", &[c.sigma]);
+                out.vector("es.cma.pc", &c.pc);
+                out.vector("es.cma.ps", &c.ps);
+                match &c.covariance {
+                    Covariance::Separable { c } => out.vector("es.cma.c_diag", c),
+                    Covariance::Full { c, b, d } => {
+                        out.matrix("es.cma.c", c);
+                        out.matrix("es.cma.b", b);
+                        out.vector("es.cma.d", d);
+                    }
+                }
+                Counters::CmaEs {
+                    lambda: c.constants.lambda,
+                    separable: matches!(c.covariance, Covariance::Separable { .. }),
+                    evaluations: c.evaluations,
+                    eigen_evaluations: c.eigen_evaluations,
+                    generation: c.generation,
+                }
+            }
+        }
+    }
+
+    /// The strategy over `n` parameters a checkpoint holds.
+    pub fn load(
+        counters: Counters,
+        input: &TensorReader<'_>,
+        n: usize,
+    ) -> Result<Self, CheckpointError> {
+        Ok(match counters {
+            Counters::Cem {
+                n_samples,
+                elite_frac,
+                init_std,
+                extra_std,
+                extra_decay,
+                generation,
+            } => Self::Cem(Cem {
+                settings: CemSettings {
+                    n_samples,
+                    elite_frac,
+                    init_std,
+                    extra_std,
+                    extra_decay,
+                },
+                mean: input.sized("es.cem.mean", n)?,
+                std: input.sized("es.cem.std", n)?,
+                generation,
+            }),
+            Counters::CmaEs {
+                lambda,
+                separable,
+                evaluations,
+                eigen_evaluations,
+                generation,
+            } => {
+                let covariance = if separable {
+                    Covariance::Separable {
+                        c: input.sized("es.cma.c_diag", n)?,
+                    }
+                } else {
+                    Covariance::Full {
+                        c: input.matrix("es.cma.c", n)?,
+                        b: input.matrix("es.cma.b", n)?,
+                        d: input.sized("es.cma.d", n)?,
+                    }
+                };
+                let sigma = input.required("es.cma.sigma")?;
+                Self::CmaEs(Box::new(CmaEs {
+                    constants: Constants::new(n, Some(lambda), separable),
+                    mean: input.sized("es.cma.mean", n)?,
+                    sigma: *sigma
+                        .first()
+                        .ok_or_else(|| input.error("`es.cma.sigma` is empty"))?,
+                    pc: input.sized("es.cma.pc", n)?,
+                    ps: input.sized("es.cma.ps", n)?,
+                    covariance,
+                    evaluations,
+                    eigen_evaluations,
+                    generation,
+                }))
+            }
+        })
     }
 }

@@ -231,3 +231,47 @@ impl Drop for Processes {
         protocol::transport::iceoryx::remove_run_files(&self.run_id);
     }
 }
+
+/// One child, killed and reaped when dropped unless it was waited for: for tests that start
+/// a `launcher`, whose own children follow it out (the parent-death signal) and clean up.
+#[derive(Debug)]
+pub struct ChildGuard(Option<Child>);
+
+impl ChildGuard {
+    pub fn spawn(command: &mut Command) -> Self {
+        Self(Some(
+            command
+                .spawn()
+                .unwrap_or_else(|e| panic!("{command:?}: {e}")),
+        ))
+    }
+
+    /// Waits for it and collects what it wrote to piped stdout and stderr (as
+    /// [`Child::wait_with_output`]).
+    pub fn wait_with_output(mut self) -> std::io::Result<std::process::Output> {
+        let child = self.0.take().expect("a child not yet waited for");
+        child.wait_with_output()
+    }
+}
+
+impl std::ops::Deref for ChildGuard {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        self.0.as_ref().expect("a child not yet waited for")
+    }
+}
+
+impl std::ops::DerefMut for ChildGuard {
+    fn deref_mut(&mut self) -> &mut Child {
+        self.0.as_mut().expect("a child not yet waited for")
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}

@@ -224,21 +224,21 @@ fn a_run_whose_actors_cannot_start_fails_with_one_line_instead_of_hanging() {
 #[test]
 fn the_children_of_a_launcher_killed_with_sigkill_do_not_outlive_it() {
     let dir = tempdir("orphans");
-    let mut run = Command::new(env!("CARGO_BIN_EXE_launcher"))
-        .args([
-            "--actors",
-            "1",
-            "--env",
-            "fvrs-5-5-full",
-            "--iterations",
-            "100000",
-        ])
-        .arg("--run-dir")
-        .arg(&dir)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut run = testkit::ChildGuard::spawn(
+        Command::new(env!("CARGO_BIN_EXE_launcher"))
+            .args([
+                "--actors",
+                "1",
+                "--env",
+                "fvrs-5-5-full",
+                "--iterations",
+                "100000",
+            ])
+            .arg("--run-dir")
+            .arg(&dir)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null()),
+    );
     let metrics = dir.join("metrics.csv");
     wait_for_rows(&metrics, 3, 60);
     let config = dir.join("config.toml");
@@ -268,12 +268,12 @@ fn the_children_of_a_launcher_killed_with_sigkill_do_not_outlive_it() {
 fn a_closed_stderr_does_not_turn_an_error_into_a_panic() {
     use std::process::Stdio;
     // `launcher ... 2>&1 | head -0`: the reader is gone before the error is written.
-    let mut child = Command::new(env!("CARGO_BIN_EXE_launcher"))
-        .args(["--env", "pacman"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = testkit::ChildGuard::spawn(
+        Command::new(env!("CARGO_BIN_EXE_launcher"))
+            .args(["--env", "pacman"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    );
     drop(child.stderr.take());
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(2), "{status:?}: 101 is a panic");
@@ -356,12 +356,12 @@ fn an_actor_killed_mid_run_is_restarted_and_the_metrics_match_an_undisturbed_run
     assert!(out.status.success());
     let mut hit_args = vec!["--actors".to_string(), "2".into()];
     hit_args.extend(args(&hit));
-    let run = Command::new(env!("CARGO_BIN_EXE_launcher"))
-        .args(&hit_args)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let run = testkit::ChildGuard::spawn(
+        Command::new(env!("CARGO_BIN_EXE_launcher"))
+            .args(&hit_args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped()),
+    );
     // Wait until the run is under way, then kill actor 0 without warning.
     let metrics = hit.join("metrics.csv");
     wait_for_rows(&metrics, 6, 60);
@@ -414,21 +414,21 @@ fn an_actor_killed_mid_run_is_restarted_and_the_metrics_match_an_undisturbed_run
 fn a_dead_actors_slot_is_handed_out_again_at_once_not_after_its_lease() {
     let dir = tempdir("gone");
     // A lease the test would never outlive: only the death itself can free the slot.
-    let run = Command::new(env!("CARGO_BIN_EXE_launcher"))
-        .args([
-            "--actors",
-            "2",
-            "--env",
-            "fvrs-5-5-noise",
-            "--iterations",
-            "60",
-        ])
-        .args(["--set", "sampling.slot_lease_s=3600", "--run-dir"])
-        .arg(&dir)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let run = testkit::ChildGuard::spawn(
+        Command::new(env!("CARGO_BIN_EXE_launcher"))
+            .args([
+                "--actors",
+                "2",
+                "--env",
+                "fvrs-5-5-noise",
+                "--iterations",
+                "60",
+            ])
+            .args(["--set", "sampling.slot_lease_s=3600", "--run-dir"])
+            .arg(&dir)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped()),
+    );
     let metrics = dir.join("metrics.csv");
     let pattern = format!(
         "actor --run-id [0-9]+ --actor-id 0 --config {}",
@@ -464,21 +464,21 @@ fn a_dead_actors_slot_is_handed_out_again_at_once_not_after_its_lease() {
 #[test]
 fn ctrl_c_stops_the_learner_and_the_actors_and_exits_130() {
     let dir = tempdir("ctrl-c");
-    let run = Command::new(env!("CARGO_BIN_EXE_launcher"))
-        .args([
-            "--actors",
-            "2",
-            "--env",
-            "fvrs-5-5-full",
-            "--iterations",
-            "100000",
-        ])
-        .arg("--run-dir")
-        .arg(&dir)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let run = testkit::ChildGuard::spawn(
+        Command::new(env!("CARGO_BIN_EXE_launcher"))
+            .args([
+                "--actors",
+                "2",
+                "--env",
+                "fvrs-5-5-full",
+                "--iterations",
+                "100000",
+            ])
+            .arg("--run-dir")
+            .arg(&dir)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped()),
+    );
     let metrics = dir.join("metrics.csv");
     wait_for_rows(&metrics, 4, 60);
     let sent = Command::new("kill")
@@ -575,12 +575,12 @@ fn a_learner_killed_mid_run_resumes_from_its_checkpoint_and_ends_with_the_same_m
         .output()
         .unwrap();
     assert!(out.status.success());
-    let run = Command::new(env!("CARGO_BIN_EXE_launcher"))
-        .args(args(&hit, "2"))
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let run = testkit::ChildGuard::spawn(
+        Command::new(env!("CARGO_BIN_EXE_launcher"))
+            .args(args(&hit, "2"))
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped()),
+    );
     let metrics = hit.join("metrics.csv");
     // Past a checkpoint (iteration 6) and in the middle of the next stretch.
     wait_for_rows(&metrics, 9, 60);
@@ -654,12 +654,12 @@ fn two_runs_at_once_do_not_interfere_and_leave_no_shared_memory() {
         .iter()
         .zip(&together)
         .map(|(seed, dir)| {
-            Command::new(env!("CARGO_BIN_EXE_launcher"))
-                .args(args(dir, "2", seed))
-                .stdout(std::process::Stdio::piped())
-                .stderr(std::process::Stdio::piped())
-                .spawn()
-                .unwrap()
+            testkit::ChildGuard::spawn(
+                Command::new(env!("CARGO_BIN_EXE_launcher"))
+                    .args(args(dir, "2", seed))
+                    .stdout(std::process::Stdio::piped())
+                    .stderr(std::process::Stdio::piped()),
+            )
         })
         .collect();
     for (run, (seed, dir)) in runs.into_iter().zip(seeds.iter().zip(&together)) {
@@ -1009,12 +1009,12 @@ fn a_sweep_killed_in_the_middle_continues_and_ends_with_the_same_table() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let mut sweep = Command::new(env!("CARGO_BIN_EXE_launcher"))
-        .args(args(&hit))
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut sweep = testkit::ChildGuard::spawn(
+        Command::new(env!("CARGO_BIN_EXE_launcher"))
+            .args(args(&hit))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null()),
+    );
     let runs = hit.join("tiny-experiment-it60/runs");
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
     // Once the first run is done, and the second has begun, kill it without warning.
@@ -1301,22 +1301,22 @@ fn two_short_soaks_at_once_end_identical_to_their_undisturbed_runs_and_leave_not
         .into_iter()
         .map(|(seed, env)| {
             let out = tempdir(&format!("soak-{seed}"));
-            let child = Command::new(env!("CARGO_BIN_EXE_launcher"))
-                .args(["soak", "--env", env, "--actors", "2", "--iterations", "30"])
-                .args([
-                    "--actor-kills",
-                    "10",
-                    "--learner-kills",
-                    "1",
-                    "--stops",
-                    "1",
-                ])
-                .args(["--seed", &seed.to_string(), "--out"])
-                .arg(&out)
-                .stdout(std::process::Stdio::piped())
-                .stderr(std::process::Stdio::piped())
-                .spawn()
-                .unwrap();
+            let child = testkit::ChildGuard::spawn(
+                Command::new(env!("CARGO_BIN_EXE_launcher"))
+                    .args(["soak", "--env", env, "--actors", "2", "--iterations", "30"])
+                    .args([
+                        "--actor-kills",
+                        "10",
+                        "--learner-kills",
+                        "1",
+                        "--stops",
+                        "1",
+                    ])
+                    .args(["--seed", &seed.to_string(), "--out"])
+                    .arg(&out)
+                    .stdout(std::process::Stdio::piped())
+                    .stderr(std::process::Stdio::piped()),
+            );
             (out, child)
         })
         .collect();

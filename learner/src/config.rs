@@ -126,7 +126,7 @@ pub enum LineSearch {
     Eta,
     /// `Beta`, and when every one of its candidates fails (theta's closed form alone can
     /// break the KL bound once omega shrinks a peaked policy), `Joint` from s = 0.8 down
-    /// instead of a rejected step. Not in the spec: it breaks the streaks of rejected steps
+    /// instead of a rejected step. Our variant, not the thesis': it breaks the streaks of rejected steps
     /// that `Beta` runs into (docs/findings.md).
     #[serde(rename = "beta-joint")]
     BetaJoint,
@@ -135,7 +135,7 @@ pub enum LineSearch {
     /// both blocks, keeping the best surrogate among those with KL(old || new) <= epsilon (no
     /// improvement over the old policy asked; a better candidate becomes the base that later
     /// ratios multiply); then omega re-solved at the chosen eta, and that step taken
-    /// unconditionally, even when no candidate passed. Not in the spec: an experiment
+    /// unconditionally, even when no candidate passed. Our variant, for an experiment
     /// (`results/penalty-scale`). Its dual starts cold unless `dual_start` says otherwise.
     Copos,
 }
@@ -182,12 +182,12 @@ pub enum EtaFloor {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DiscountFrom {
-    /// `Qhat_t = sum_{h >= t} gamma^(h-t) r_h`: rllab's `discount_cumsum`, the spec's.
+    /// `Qhat_t = sum_{h >= t} gamma^(h-t) r_h`: rllab's `discount_cumsum`, our default.
     #[default]
     Step,
     /// `sum_{h >= t} gamma^h r_h = gamma^t Qhat_t`: the thesis' eq. 2.22 and Algorithm 1
-    /// read literally (the spec calls it a typo), the unbiased gradient of the discounted
-    /// return. Not in the spec: an experiment (`results/discount-from`).
+    /// read literally (docs/algorithms.md Section 2 takes it for a typo), the unbiased gradient of the discounted
+    /// return. Our variant, for an experiment (`results/discount-from`).
     Start,
 }
 
@@ -237,11 +237,11 @@ pub struct AlgorithmConfig {
     pub cma_separable: bool,
     /// Initial theta (the output layer) uniform in `[-limit, limit]` instead of
     /// Glorot-uniform: the COPOS code's `U(-0.1, 0.1)`, which starts from a nearly uniform
-    /// policy. Absent: Glorot, the spec's (rllab's) choice. Not written when absent, so
+    /// policy. Absent: Glorot, rllab's choice and ours. Not written when absent, so
     /// configs that never set it resolve as before.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub theta_init_limit: Option<f64>,
-    /// Where the returns' discount starts. Absent: `step`, the spec's. Not written when
+    /// Where the returns' discount starts. Absent: `step`, the default. Not written when
     /// absent, so configs that never set it resolve as before.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub discount_from: Option<DiscountFrom>,

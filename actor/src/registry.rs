@@ -213,159 +213,186 @@ fn options_text(options: &[(&str, String)]) -> String {
 pub fn make_env(config: &EnvConfig) -> Result<AnyEnv, EnvError> {
     let id = config.id.as_str();
     let family = parse_id(id).ok_or_else(|| EnvError::UnknownId { id: id.to_string() })?;
-    let not_for = |option: &'static str| {
-        Err(EnvError::NotApplicable {
-            id: id.to_string(),
-            option,
-        })
-    };
-    let bad = |option: &'static str, expected: &'static str| EnvError::BadValue {
-        id: id.to_string(),
-        option,
-        expected,
-    };
-    let discount = |default: f64| match config.discount {
-        None => Ok(default),
-        Some(d) if d > 0.0 && d <= 1.0 => Ok(d),
-        Some(_) => Err(bad("discount", "expected a number in (0, 1]")),
-    };
-    let reward_scale = |default: f64| match config.reward_scale {
-        None => Ok(default),
-        Some(s) if s.is_finite() && s > 0.0 => Ok(s),
-        Some(_) => Err(bad("reward_scale", "expected a finite positive number")),
-    };
-    let horizon = |default: u32| match config.horizon {
-        None => Some(default),
-        Some(0) => None,
-        Some(h) => Some(h),
-    };
-    let history = |default: usize| match config.history_length {
-        None => Ok(default),
-        Some(h) if (1..=1024).contains(&h) => Ok(h),
-        Some(_) => Err(bad("history_length", "expected an integer in 1..=1024")),
-    };
+    let options = Options { config, id };
+    match family {
+        Family::Pocman => options.pocman(),
+        Family::RockSample { n, k } => options.rocks(n, k, None),
+        Family::Fvrs { n, k, variant } => options.rocks(n, k, Some(variant)),
+    }
+}
 
-    let env = match family {
-        Family::Pocman => {
-            if config.edge.is_some() {
-                return not_for("edge");
-            }
-            if config.half_efficiency_distance.is_some() {
-                return not_for("half_efficiency_distance");
-            }
-            if config.penalty.is_some() {
-                return not_for("penalty");
-            }
-            let ghosts = match config.ghosts {
-                None => 4,
-                Some(g) if g <= 4 => g,
-                Some(_) => return Err(bad("ghosts", "expected an integer in 0..=4")),
-            };
-            let options = PocmanOptions {
-                ghosts,
-                extra_ghost: config.extra_ghost.unwrap_or(false),
-                smell: config.smell.unwrap_or_default(),
-                history_length: history(DEFAULT_HISTORY_LENGTH)?,
-            };
-            let mut spec = Pocman::spec_for(
-                id,
-                options.history_length,
-                discount(POCMAN_DISCOUNT)?,
-                horizon(POCMAN_HORIZON),
-                reward_scale(1.0)?,
-            );
-            let defaults = PocmanOptions::default();
-            let mut changed = Vec::new();
-            if options.ghosts != defaults.ghosts {
-                changed.push(("ghosts", options.ghosts.to_string()));
-            }
-            if options.extra_ghost {
-                changed.push(("extra_ghost", "true".to_string()));
-            }
-            if options.smell != defaults.smell {
-                changed.push(("smell", format!("{:?}", options.smell).to_lowercase()));
-            }
-            spec.options = options_text(&changed);
-            AnyEnv::Pocman(Box::new(Pocman::new(spec, options)))
+/// The `[env]` options of one id, checked as they are read.
+struct Options<'a> {
+    config: &'a EnvConfig,
+    id: &'a str,
+}
+
+impl Options<'_> {
+    fn not_for(&self, option: &'static str) -> EnvError {
+        EnvError::NotApplicable {
+            id: self.id.to_string(),
+            option,
         }
-        Family::RockSample { n, k } | Family::Fvrs { n, k, .. } => {
-            for (set, option) in [
-                (config.smell.is_some(), "smell"),
-                (config.extra_ghost.is_some(), "extra_ghost"),
-                (config.ghosts.is_some(), "ghosts"),
-            ] {
-                if set {
-                    return not_for(option);
-                }
+    }
+
+    fn bad(&self, option: &'static str, expected: &'static str) -> EnvError {
+        EnvError::BadValue {
+            id: self.id.to_string(),
+            option,
+            expected,
+        }
+    }
+
+    /// Fails on the first option of `options` that is set: they do not apply to this id.
+    fn refuse(&self, options: &[(bool, &'static str)]) -> Result<(), EnvError> {
+        match options.iter().find(|(set, _)| *set) {
+            Some((_, option)) => Err(self.not_for(option)),
+            None => Ok(()),
+        }
+    }
+
+    fn discount(&self, default: f64) -> Result<f64, EnvError> {
+        match self.config.discount {
+            None => Ok(default),
+            Some(d) if d > 0.0 && d <= 1.0 => Ok(d),
+            Some(_) => Err(self.bad("discount", "expected a number in (0, 1]")),
+        }
+    }
+
+    fn reward_scale(&self, default: f64) -> Result<f64, EnvError> {
+        match self.config.reward_scale {
+            None => Ok(default),
+            Some(s) if s.is_finite() && s > 0.0 => Ok(s),
+            Some(_) => Err(self.bad("reward_scale", "expected a finite positive number")),
+        }
+    }
+
+    /// `horizon = 0` means no cap.
+    fn horizon(&self, default: u32) -> Option<u32> {
+        match self.config.horizon {
+            None => Some(default),
+            Some(0) => None,
+            Some(h) => Some(h),
+        }
+    }
+
+    fn history(&self, default: usize) -> Result<usize, EnvError> {
+        match self.config.history_length {
+            None => Ok(default),
+            Some(h) if (1..=1024).contains(&h) => Ok(h),
+            Some(_) => Err(self.bad("history_length", "expected an integer in 1..=1024")),
+        }
+    }
+
+    fn pocman(&self) -> Result<AnyEnv, EnvError> {
+        let config = self.config;
+        self.refuse(&[
+            (config.edge.is_some(), "edge"),
+            (
+                config.half_efficiency_distance.is_some(),
+                "half_efficiency_distance",
+            ),
+            (config.penalty.is_some(), "penalty"),
+        ])?;
+        let ghosts = match config.ghosts {
+            None => 4,
+            Some(g) if g <= 4 => g,
+            Some(_) => return Err(self.bad("ghosts", "expected an integer in 0..=4")),
+        };
+        let options = PocmanOptions {
+            ghosts,
+            extra_ghost: config.extra_ghost.unwrap_or(false),
+            smell: config.smell.unwrap_or_default(),
+            history_length: self.history(DEFAULT_HISTORY_LENGTH)?,
+        };
+        let mut spec = Pocman::spec_for(
+            self.id,
+            options.history_length,
+            self.discount(POCMAN_DISCOUNT)?,
+            self.horizon(POCMAN_HORIZON),
+            self.reward_scale(1.0)?,
+        );
+        let defaults = PocmanOptions::default();
+        let mut changed = Vec::new();
+        if options.ghosts != defaults.ghosts {
+            changed.push(("ghosts", options.ghosts.to_string()));
+        }
+        if options.extra_ghost {
+            changed.push(("extra_ghost", "true".to_string()));
+        }
+        if options.smell != defaults.smell {
+            changed.push(("smell", format!("{:?}", options.smell).to_lowercase()));
+        }
+        spec.options = options_text(&changed);
+        Ok(AnyEnv::Pocman(Box::new(Pocman::new(spec, options))))
+    }
+
+    /// RockSample(n, k) (`fvrs = None`) or FVRS(n, k) of a variant.
+    fn rocks(&self, n: usize, k: usize, fvrs: Option<Variant>) -> Result<AnyEnv, EnvError> {
+        let config = self.config;
+        self.refuse(&[
+            (config.smell.is_some(), "smell"),
+            (config.extra_ghost.is_some(), "extra_ghost"),
+            (config.ghosts.is_some(), "ghosts"),
+        ])?;
+        let layout = Layout::standard(n, k).expect("every listed id has a layout");
+        let default_d0 = match fvrs {
+            Some(_) => fvrs_half_efficiency_distance(n),
+            None => ROCKSAMPLE_HALF_EFFICIENCY_DISTANCE,
+        };
+        let d0 = match config.half_efficiency_distance {
+            None => default_d0,
+            Some(d) if d.is_finite() && d > 0.0 => d,
+            Some(_) => {
+                return Err(self.bad(
+                    "half_efficiency_distance",
+                    "expected a finite positive number",
+                ));
             }
-            let layout = Layout::standard(n, k).expect("every listed id has a layout");
-            let is_fvrs = matches!(family, Family::Fvrs { .. });
-            let d0 = match config.half_efficiency_distance {
-                None if is_fvrs => fvrs_half_efficiency_distance(n),
-                None => ROCKSAMPLE_HALF_EFFICIENCY_DISTANCE,
-                Some(d) if d.is_finite() && d > 0.0 => d,
+        };
+        let penalty = match config.penalty {
+            None => reward::DEFAULT_PENALTY,
+            Some(p) if p.is_finite() && p <= 0.0 => p,
+            Some(_) => return Err(self.bad("penalty", "expected a finite number <= 0")),
+        };
+        let edge = config.edge.unwrap_or_default();
+        let mut changed = Vec::new();
+        if edge != EdgeRule::default() {
+            changed.push(("edge", "stay".to_string()));
+        }
+        if d0 != default_d0 {
+            changed.push(("half_efficiency_distance", format!("{d0:?}")));
+        }
+        if penalty != reward::DEFAULT_PENALTY {
+            changed.push(("penalty", format!("{penalty:?}")));
+        }
+        let grid = Arc::new(RockGrid::new(layout, edge, d0).with_penalty(penalty));
+        let discount = self.discount(ROCK_DISCOUNT)?;
+        let horizon = self.horizon(rock_horizon(n, k));
+        let Some(variant) = fvrs else {
+            let h = self.history(DEFAULT_HISTORY_LENGTH)?;
+            let scale = self.reward_scale(1.0)?;
+            let mut spec = RockSample::spec_for(self.id, &grid, h, discount, horizon, scale);
+            spec.options = options_text(&changed);
+            return Ok(AnyEnv::RockSample(RockSample::new(grid, spec, h)));
+        };
+        let h = match variant {
+            Variant::Noise => self.history(DEFAULT_HISTORY_LENGTH)?,
+            Variant::Full => match config.history_length {
+                None | Some(1) => 1,
                 Some(_) => {
-                    return Err(bad(
-                        "half_efficiency_distance",
-                        "expected a finite positive number",
+                    return Err(self.bad(
+                        "history_length",
+                        "the full variant sees the current rock states: only 1",
                     ));
                 }
-            };
-            let penalty = match config.penalty {
-                None => reward::DEFAULT_PENALTY,
-                Some(p) if p.is_finite() && p <= 0.0 => p,
-                Some(_) => return Err(bad("penalty", "expected a finite number <= 0")),
-            };
-            let edge = config.edge.unwrap_or_default();
-            let default_d0 = if is_fvrs {
-                fvrs_half_efficiency_distance(n)
-            } else {
-                ROCKSAMPLE_HALF_EFFICIENCY_DISTANCE
-            };
-            let mut changed = Vec::new();
-            if edge != EdgeRule::default() {
-                changed.push(("edge", "stay".to_string()));
-            }
-            if d0 != default_d0 {
-                changed.push(("half_efficiency_distance", format!("{d0:?}")));
-            }
-            if penalty != reward::DEFAULT_PENALTY {
-                changed.push(("penalty", format!("{penalty:?}")));
-            }
-            let grid = Arc::new(RockGrid::new(layout, edge, d0).with_penalty(penalty));
-            let discount = discount(ROCK_DISCOUNT)?;
-            let horizon = horizon(rock_horizon(n, k));
-            match family {
-                Family::RockSample { .. } => {
-                    let h = history(DEFAULT_HISTORY_LENGTH)?;
-                    let mut spec =
-                        RockSample::spec_for(id, &grid, h, discount, horizon, reward_scale(1.0)?);
-                    spec.options = options_text(&changed);
-                    AnyEnv::RockSample(RockSample::new(grid, spec, h))
-                }
-                Family::Fvrs { variant, .. } => {
-                    let h = match variant {
-                        Variant::Noise => history(DEFAULT_HISTORY_LENGTH)?,
-                        Variant::Full => match config.history_length {
-                            None | Some(1) => 1,
-                            Some(_) => {
-                                return Err(bad(
-                                    "history_length",
-                                    "the full variant sees the current rock states: only 1",
-                                ));
-                            }
-                        },
-                    };
-                    let scale = reward_scale(FVRS_REWARD_SCALE)?;
-                    let mut spec = Fvrs::spec_for(id, &grid, variant, h, discount, horizon, scale);
-                    spec.options = options_text(&changed);
-                    AnyEnv::Fvrs(Fvrs::new(grid, spec, variant, h))
-                }
-                Family::Pocman => unreachable!(),
-            }
-        }
-    };
-    Ok(env)
+            },
+        };
+        let scale = self.reward_scale(FVRS_REWARD_SCALE)?;
+        let mut spec = Fvrs::spec_for(self.id, &grid, variant, h, discount, horizon, scale);
+        spec.options = options_text(&changed);
+        Ok(AnyEnv::Fvrs(Fvrs::new(grid, spec, variant, h)))
+    }
 }
 
 #[cfg(test)]

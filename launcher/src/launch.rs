@@ -86,103 +86,129 @@ fn check_actor_cmd(cmd: &Path) -> std::result::Result<(), ConfigError> {
     Err(ConfigError(format!("--actor-cmd {}: {why}", cmd.display())))
 }
 
+/// A run ready to start: its config, directory and launch settings, and whether it resumes.
+struct Prepared {
+    config: RunConfig,
+    dir: PathBuf,
+    launch: Launch,
+    resume: bool,
+}
+
+/// `--resume DIR`: the run's own config (with `--iterations` as its new total) and
+/// `launch.toml` (with `--actors` and `--actor-cmd` over it).
+fn prepare_resume(cli: &LaunchArgs, dir: &Path) -> Result<Prepared> {
+    let path = dir.join("config.toml");
+    if !dir.is_dir() {
+        return Err(ConfigError(format!("--resume {}: no such directory", dir.display())).into());
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        ConfigError(format!(
+            "--resume {}: not a run directory ({}: {e})",
+            dir.display(),
+            path.display()
+        ))
+    })?;
+    let mut config: RunConfig = toml::from_str(&text)
+        .map_err(|e| ConfigError(format!("{}: {}", path.display(), e.message().trim())))?;
+    if let Some(n) = cli.iterations {
+        config.run.iterations = n;
+    }
+    let launch: Launch = match std::fs::read_to_string(dir.join(LAUNCH_FILE)) {
+        Ok(text) => toml::from_str(&text).map_err(|e| {
+            ConfigError(format!(
+                "{}: {}",
+                dir.join(LAUNCH_FILE).display(),
+                e.message().trim()
+            ))
+        })?,
+        Err(_) => Launch::default(),
+    };
+    let launch = Launch {
+        actors: cli.actors.unwrap_or(launch.actors),
+        actor_cmd: cli.actor_cmd.clone().or(launch.actor_cmd),
+        run_id: launch.run_id,
+    };
+    if let Some(cmd) = &launch.actor_cmd {
+        check_actor_cmd(cmd)?;
+    }
+    Ok(Prepared {
+        config,
+        dir: dir.to_path_buf(),
+        launch,
+        resume: true,
+    })
+}
+
+/// A new run: its config composed from the flags, its directory created with the resolved
+/// `config.toml` and `launch.toml`.
+fn prepare_new(cli: &LaunchArgs) -> Result<Prepared> {
+    let mut overrides = Overrides {
+        env: cli.env.clone(),
+        sets: cli.sets.clone(),
+        algo: cli.algo,
+        iterations: cli.iterations,
+        seed: cli.seed,
+        custom_actor: cli.actor_cmd.is_some(),
+        ..Overrides::default()
+    };
+    if let Some(path) = &cli.config {
+        overrides = overrides.with_config_file(path)?;
+    }
+    if let Some(cmd) = &cli.actor_cmd {
+        check_actor_cmd(cmd)?;
+    }
+    let config = compose(&overrides)?;
+    let dir = cli
+        .run_dir
+        .clone()
+        .unwrap_or_else(|| default_run_dir(&config));
+    create_run_dir(&dir, &config)?;
+    let actors = cli.actors.unwrap_or(0);
+    let launch = Launch {
+        // A custom actor always runs as a process.
+        actors: if cli.actor_cmd.is_some() {
+            actors.max(1)
+        } else {
+            actors
+        },
+        actor_cmd: cli
+            .actor_cmd
+            .as_ref()
+            .map(|p| std::path::absolute(p).unwrap_or_else(|_| p.clone())),
+        run_id: (actors > 0 || cli.actor_cmd.is_some()).then(crate::processes::new_run_id),
+    };
+    let path = dir.join(LAUNCH_FILE);
+    std::fs::write(&path, toml::to_string(&launch)?)
+        .map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
+    Ok(Prepared {
+        config,
+        dir,
+        launch,
+        resume: false,
+    })
+}
+
+/// Trains the run `cli` describes, new or resumed, in one process or as processes.
 pub fn launch(cli: &LaunchArgs, stop: &AtomicBool) -> Result<()> {
-    let (config, dir, launch, resume) = match &cli.resume {
-        Some(dir) => {
-            let path = dir.join("config.toml");
-            if !dir.is_dir() {
-                return Err(
-                    ConfigError(format!("--resume {}: no such directory", dir.display())).into(),
-                );
-            }
-            let text = std::fs::read_to_string(&path).map_err(|e| {
-                ConfigError(format!(
-                    "--resume {}: not a run directory ({}: {e})",
-                    dir.display(),
-                    path.display()
-                ))
-            })?;
-            let mut config: RunConfig = toml::from_str(&text)
-                .map_err(|e| ConfigError(format!("{}: {}", path.display(), e.message().trim())))?;
-            if let Some(n) = cli.iterations {
-                config.run.iterations = n;
-            }
-            let launch: Launch = match std::fs::read_to_string(dir.join(LAUNCH_FILE)) {
-                Ok(text) => toml::from_str(&text).map_err(|e| {
-                    ConfigError(format!(
-                        "{}: {}",
-                        dir.join(LAUNCH_FILE).display(),
-                        e.message().trim()
-                    ))
-                })?,
-                Err(_) => Launch::default(),
-            };
-            let launch = Launch {
-                actors: cli.actors.unwrap_or(launch.actors),
-                actor_cmd: cli.actor_cmd.clone().or(launch.actor_cmd),
-                run_id: launch.run_id,
-            };
-            if let Some(cmd) = &launch.actor_cmd {
-                check_actor_cmd(cmd)?;
-            }
-            (config, dir.clone(), launch, true)
-        }
-        None => {
-            let mut overrides = Overrides {
-                env: cli.env.clone(),
-                sets: cli.sets.clone(),
-                algo: cli.algo,
-                iterations: cli.iterations,
-                seed: cli.seed,
-                custom_actor: cli.actor_cmd.is_some(),
-                ..Overrides::default()
-            };
-            if let Some(path) = &cli.config {
-                overrides = overrides.with_config_file(path)?;
-            }
-            if let Some(cmd) = &cli.actor_cmd {
-                check_actor_cmd(cmd)?;
-            }
-            let config = compose(&overrides)?;
-            let dir = cli
-                .run_dir
-                .clone()
-                .unwrap_or_else(|| default_run_dir(&config));
-            create_run_dir(&dir, &config)?;
-            let actors = cli.actors.unwrap_or(0);
-            let launch = Launch {
-                actors: if cli.actor_cmd.is_some() {
-                    actors.max(1)
-                } else {
-                    actors
-                },
-                actor_cmd: cli
-                    .actor_cmd
-                    .as_ref()
-                    .map(|p| std::path::absolute(p).unwrap_or_else(|_| p.clone())),
-                run_id: (actors > 0 || cli.actor_cmd.is_some()).then(crate::processes::new_run_id),
-            };
-            let path = dir.join(LAUNCH_FILE);
-            std::fs::write(&path, toml::to_string(&launch)?)
-                .map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
-            (config, dir, launch, false)
-        }
+    let run = match &cli.resume {
+        Some(dir) => prepare_resume(cli, dir)?,
+        None => prepare_new(cli)?,
     };
     // One process per run directory: a run resumed while an old learner of it is still
     // writing its last checkpoint (a sweep killed and restarted at once) would interleave.
-    let _lock = lock_run_dir(&dir)?;
-    let resume_hint = format!("resume with: launcher --resume {}", dir.display());
+    let _lock = lock_run_dir(&run.dir)?;
+    let config = &run.config;
     protocol::say!(
         "run {}  env {}  algo {}  seed {}  iterations {}{}",
-        dir.display(),
+        run.dir.display(),
         config.env.id,
         config.algorithm.algo.name(),
         config.run.seed,
         config.run.iterations,
-        if resume { "  (resumed)" } else { "" }
+        if run.resume { "  (resumed)" } else { "" }
     );
-    let done = if resume {
-        learner::checkpoint::CheckpointDir::new(&dir, config.checkpoint.keep)
+    let done = if run.resume {
+        learner::checkpoint::CheckpointDir::new(&run.dir, config.checkpoint.keep)
             .iterations()
             .ok()
             .and_then(|all| all.last().copied())
@@ -191,65 +217,87 @@ pub fn launch(cli: &LaunchArgs, stop: &AtomicBool) -> Result<()> {
         0
     };
     let reporter = Reporter::new(config.run.iterations, done);
-    if launch.actors > 0 || launch.actor_cmd.is_some() {
-        let run_id = launch
-            .run_id
-            .clone()
-            .unwrap_or_else(crate::processes::new_run_id);
-        protocol::say!(
-            "run id {run_id}: learner and {} actor processes",
-            launch.actors.max(1)
-        );
-        let options = ProcessOptions {
-            run_id: &run_id,
-            actors: launch.actors.max(1),
-            actor_cmd: launch.actor_cmd.as_deref(),
-            iterations: config.run.iterations,
-            resume,
-            restarts: crate::processes::RestartPolicy::default(),
-        };
-        let report = run_processes(&dir, &options, stop, |r| match r {
-            crate::processes::Report::Progress(p) => reporter.report(p),
-            crate::processes::Report::Line(line) => reporter.line(line, false),
-            crate::processes::Report::Notice(line) => reporter.line(line, true),
-        })?;
-        reporter.finish();
-        if stop.load(Ordering::Relaxed) {
-            return Err(stopped_run(&dir, &resume_hint));
-        }
-        if !report.learner.success() {
-            let why = last_line(&dir.join("learner.log"))
-                .map(|l| format!(": {l}"))
-                .unwrap_or_default();
-            // The learner's "aborted" code: the same slot would fail again after a resume.
-            if report.learner.code() == Some(3) {
-                crate::fail!("the run aborted{why}");
-            }
-            crate::fail!(
-                "the learner exited ({}){why}; the actors are stopped and the run's shared memory removed; {resume_hint}",
-                report.learner,
-            );
-        }
-        protocol::say!(
-            "metrics in {} (actor processes {:?}, restarts {})",
-            dir.join("metrics.csv").display(),
-            report.actor_pids,
-            report.actor_restarts
-        );
-        return Ok(());
+    if run.launch.actors > 0 || run.launch.actor_cmd.is_some() {
+        as_processes(&run, &reporter, stop)
+    } else {
+        in_process(&run, cli.threads, &reporter, stop)
     }
-    let threads = cli.threads.map_or_else(
+}
+
+fn resume_hint(dir: &Path) -> String {
+    format!("resume with: launcher --resume {}", dir.display())
+}
+
+/// The learner and the actors as supervised child processes.
+fn as_processes(run: &Prepared, reporter: &Reporter, stop: &AtomicBool) -> Result<()> {
+    let (dir, launch) = (&run.dir, &run.launch);
+    let run_id = launch
+        .run_id
+        .clone()
+        .unwrap_or_else(crate::processes::new_run_id);
+    protocol::say!(
+        "run id {run_id}: learner and {} actor processes",
+        launch.actors.max(1)
+    );
+    let options = ProcessOptions {
+        run_id: &run_id,
+        actors: launch.actors.max(1),
+        actor_cmd: launch.actor_cmd.as_deref(),
+        iterations: run.config.run.iterations,
+        resume: run.resume,
+        restarts: crate::processes::RestartPolicy::default(),
+    };
+    let report = run_processes(dir, &options, stop, |r| match r {
+        crate::processes::Report::Progress(p) => reporter.report(p),
+        crate::processes::Report::Line(line) => reporter.line(line, false),
+        crate::processes::Report::Notice(line) => reporter.line(line, true),
+    })?;
+    reporter.finish();
+    if stop.load(Ordering::Relaxed) {
+        return Err(stopped_run(dir, &resume_hint(dir)));
+    }
+    if !report.learner.success() {
+        let why = last_line(&dir.join("learner.log"))
+            .map(|l| format!(": {l}"))
+            .unwrap_or_default();
+        // The learner's "aborted" code: the same slot would fail again after a resume.
+        if report.learner.code() == Some(3) {
+            crate::fail!("the run aborted{why}");
+        }
+        crate::fail!(
+            "the learner exited ({}){why}; the actors are stopped and the run's shared memory removed; {}",
+            report.learner,
+            resume_hint(dir)
+        );
+    }
+    protocol::say!(
+        "metrics in {} (actor processes {:?}, restarts {})",
+        dir.join("metrics.csv").display(),
+        report.actor_pids,
+        report.actor_restarts
+    );
+    Ok(())
+}
+
+/// Actor threads and the learner in this process (`--actors 0`).
+fn in_process(
+    run: &Prepared,
+    threads: Option<u64>,
+    reporter: &Reporter,
+    stop: &AtomicBool,
+) -> Result<()> {
+    let threads = threads.map_or_else(
         || std::thread::available_parallelism().map_or(2, |n| n.get()),
         |n| n as usize,
     );
-    let iterations = config.run.iterations;
-    train_in_process_until(&config, &dir, threads, resume, stop, |m, d| {
+    let iterations = run.config.run.iterations;
+    train_in_process_until(&run.config, &run.dir, threads, run.resume, stop, |m, d| {
         reporter.report(&ProgressLine::new(m, d, iterations))
     })?;
     reporter.finish();
-    protocol::say!("metrics in {}", dir.join("metrics.csv").display());
+    protocol::say!("metrics in {}", run.dir.join("metrics.csv").display());
     if stop.load(Ordering::Relaxed) {
-        return Err(stopped_run(&dir, &resume_hint));
+        return Err(stopped_run(&run.dir, &resume_hint(&run.dir)));
     }
     Ok(())
 }

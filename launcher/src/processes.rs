@@ -210,48 +210,14 @@ pub fn run_processes(
     stop: &std::sync::atomic::AtomicBool,
     mut on_report: impl FnMut(Report<'_>),
 ) -> crate::Result<ProcessReport> {
-    let run_id = options.run_id;
-    let config = dir.join("config.toml");
     let actor_bin = match options.actor_cmd {
         Some(cmd) => cmd.to_path_buf(),
         None => sibling_binary("actor")?,
     };
+    // Both binaries are found before anything starts.
     let learner_bin = sibling_binary("learner")?;
-    let mut team: Vec<ActorProcess> = (0..options.actors as u32)
-        .map(|id| {
-            Ok(ActorProcess {
-                id,
-                child: spawn_actor(&actor_bin, run_id, id, &config, dir)?,
-                recent: std::collections::VecDeque::new(),
-                restart_at: None,
-                finished: false,
-                gave_up: None,
-            })
-        })
-        .collect::<crate::Result<_>>()?;
-    let mut pids: Vec<u32> = team.iter().map(|a| a.child.id()).collect();
-    let what = if options.resume {
-        "learner (resume)"
-    } else {
-        "learner"
-    };
-    let learner_log = open_log(&dir.join("learner.log"), what)?;
-    let mut command = Command::new(&learner_bin);
-    die_with_launcher(&mut command)
-        .args(["--run-id", run_id])
-        .arg("--config")
-        .arg(&config)
-        .arg("--run-dir")
-        .arg(dir)
-        .args(["--expect-actors", &options.actors.to_string()])
-        .args(["--iterations", &options.iterations.to_string()])
-        .args(["--progress", "json"]);
-    if options.resume {
-        command.arg("--resume");
-    }
-    // The launcher files the learner's stderr in learner.log itself.
-    command.args(["--log", "-"]);
-    let mut learner = command.stdout(Stdio::piped()).stderr(learner_log).spawn()?;
+    let mut team = Team::start(actor_bin, dir, options)?;
+    let mut learner = spawn_learner(&learner_bin, dir, options)?;
     // The learner's stdout: progress objects for the caller, anything else passed through.
     let (lines_tx, lines) = std::sync::mpsc::channel::<String>();
     let stdout = learner.stdout.take().expect("stdout is piped");
@@ -269,7 +235,6 @@ pub fn run_processes(
         Ok(progress) => on_report(Report::Progress(&progress)),
         Err(_) => on_report(Report::Line(&line)),
     };
-    let mut restarts = 0;
     let mut asked_to_stop: Option<Instant> = None;
     let mut all_gone_since: Option<Instant> = None;
     let learner_status = loop {
@@ -297,66 +262,13 @@ pub fn run_processes(
             continue;
         }
         let now = Instant::now();
-        for a in &mut team {
-            if a.finished {
-                continue;
-            }
-            if let Some(at) = a.restart_at {
-                if now >= at {
-                    a.restart_at = None;
-                    a.recent.push_back(now);
-                    restarts += 1;
-                    a.child = spawn_actor(&actor_bin, run_id, a.id, &config, dir)?;
-                    pids.push(a.child.id());
-                }
-                continue;
-            }
-            if let Some(status) = a.child.try_wait()? {
-                if status.success() {
-                    a.finished = true;
-                    continue;
-                }
-                let policy = options.restarts;
-                match policy.next(&mut a.recent, now) {
-                    Some(wait) => {
-                        on_report(Report::Notice(&format!(
-                            "actor {} exited ({status}); restarting it in {:.1} s ({} of {} within {} s)",
-                            a.id,
-                            wait.as_secs_f64(),
-                            a.recent.len() + 1,
-                            policy.max_in_window,
-                            policy.window.as_secs()
-                        )));
-                        a.restart_at = Some(now + wait);
-                    }
-                    None => {
-                        let why = format!(
-                            "actor {} exited ({status}) {} times within {} s (see {})",
-                            a.id,
-                            policy.max_in_window + 1,
-                            policy.window.as_secs(),
-                            dir.join(format!("actor-{}.log", a.id)).display()
-                        );
-                        on_report(Report::Notice(&format!("{why}; it is not restarted again")));
-                        a.gave_up = Some(why);
-                        a.finished = true;
-                    }
-                }
-            }
-        }
+        team.tend(now, &mut on_report)?;
         // No actor left: the learner would wait for work that never comes.
-        if team.iter().all(|a| a.finished) {
-            let failed: Vec<&str> = team.iter().filter_map(|a| a.gave_up.as_deref()).collect();
+        if let Some(failed) = team.all_gone() {
             let since = *all_gone_since.get_or_insert(now);
             if !failed.is_empty() || since.elapsed() > ALL_ACTORS_GONE_GRACE {
-                terminate(&learner);
-                let deadline = Instant::now() + LEARNER_STOP_GRACE;
-                while learner.try_wait()?.is_none() && Instant::now() < deadline {
-                    std::thread::sleep(Duration::from_millis(50));
-                }
-                let _ = learner.kill();
-                let _ = learner.wait();
-                protocol::transport::iceoryx::remove_run_files(run_id);
+                stop_learner(&mut learner)?;
+                protocol::transport::iceoryx::remove_run_files(options.run_id);
                 let reason = if failed.is_empty() {
                     format!(
                         "every actor exited on its own while the learner still waited for work (see {})",
@@ -374,27 +286,180 @@ pub fn run_processes(
         handle(line, &mut on_report);
     }
     // A learner that finished told the actors to stop; give them a moment, then make sure.
-    let deadline = Instant::now()
-        + if learner_status.success() {
-            ACTOR_EXIT_GRACE
-        } else {
-            Duration::ZERO
-        };
-    for a in &mut team {
-        while a.child.try_wait()?.is_none() && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        if a.child.try_wait()?.is_none() {
-            let _ = a.child.kill();
-            let _ = a.child.wait();
-        }
-    }
-    protocol::transport::iceoryx::remove_run_files(run_id);
+    team.finish(if learner_status.success() {
+        ACTOR_EXIT_GRACE
+    } else {
+        Duration::ZERO
+    })?;
+    protocol::transport::iceoryx::remove_run_files(options.run_id);
     Ok(ProcessReport {
         learner: learner_status,
-        actor_restarts: restarts,
-        actor_pids: pids,
+        actor_restarts: team.restarts,
+        actor_pids: team.pids,
     })
+}
+
+/// The learner process of the run, its stdout piped (progress lines), its stderr filed in
+/// `learner.log`.
+fn spawn_learner(
+    learner_bin: &Path,
+    dir: &Path,
+    options: &ProcessOptions<'_>,
+) -> crate::Result<Child> {
+    let what = if options.resume {
+        "learner (resume)"
+    } else {
+        "learner"
+    };
+    let learner_log = open_log(&dir.join("learner.log"), what)?;
+    let mut command = Command::new(learner_bin);
+    die_with_launcher(&mut command)
+        .args(["--run-id", options.run_id])
+        .arg("--config")
+        .arg(dir.join("config.toml"))
+        .arg("--run-dir")
+        .arg(dir)
+        .args(["--expect-actors", &options.actors.to_string()])
+        .args(["--iterations", &options.iterations.to_string()])
+        .args(["--progress", "json"]);
+    if options.resume {
+        command.arg("--resume");
+    }
+    // The launcher files the learner's stderr in learner.log itself.
+    command.args(["--log", "-"]);
+    Ok(command.stdout(Stdio::piped()).stderr(learner_log).spawn()?)
+}
+
+/// SIGTERM, up to [`LEARNER_STOP_GRACE`] to checkpoint and leave, then SIGKILL.
+fn stop_learner(learner: &mut Child) -> crate::Result<()> {
+    terminate(learner);
+    let deadline = Instant::now() + LEARNER_STOP_GRACE;
+    while learner.try_wait()?.is_none() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = learner.kill();
+    let _ = learner.wait();
+    Ok(())
+}
+
+/// The actor processes of a run, restarted by the restart policy when they die.
+struct Team<'a> {
+    bin: PathBuf,
+    dir: &'a Path,
+    run_id: &'a str,
+    policy: RestartPolicy,
+    actors: Vec<ActorProcess>,
+    /// Restarts so far, and every pid an actor of the run had.
+    restarts: u32,
+    pids: Vec<u32>,
+}
+
+impl<'a> Team<'a> {
+    fn start(bin: PathBuf, dir: &'a Path, options: &ProcessOptions<'a>) -> crate::Result<Self> {
+        let config = dir.join("config.toml");
+        let actors: Vec<ActorProcess> = (0..options.actors as u32)
+            .map(|id| {
+                Ok(ActorProcess {
+                    id,
+                    child: spawn_actor(&bin, options.run_id, id, &config, dir)?,
+                    recent: std::collections::VecDeque::new(),
+                    restart_at: None,
+                    finished: false,
+                    gave_up: None,
+                })
+            })
+            .collect::<crate::Result<_>>()?;
+        let pids = actors.iter().map(|a| a.child.id()).collect();
+        Ok(Self {
+            bin,
+            dir,
+            run_id: options.run_id,
+            policy: options.restarts,
+            actors,
+            restarts: 0,
+            pids,
+        })
+    }
+
+    /// Starts the actors whose restart is due and notices those that died: a restart is
+    /// scheduled after the policy's backoff, or the actor is given up.
+    fn tend(&mut self, now: Instant, on_report: &mut dyn FnMut(Report<'_>)) -> crate::Result<()> {
+        let config = self.dir.join("config.toml");
+        let policy = self.policy;
+        for a in &mut self.actors {
+            if a.finished {
+                continue;
+            }
+            if let Some(at) = a.restart_at {
+                if now >= at {
+                    a.restart_at = None;
+                    a.recent.push_back(now);
+                    self.restarts += 1;
+                    a.child = spawn_actor(&self.bin, self.run_id, a.id, &config, self.dir)?;
+                    self.pids.push(a.child.id());
+                }
+                continue;
+            }
+            let Some(status) = a.child.try_wait()? else {
+                continue;
+            };
+            if status.success() {
+                a.finished = true;
+                continue;
+            }
+            match policy.next(&mut a.recent, now) {
+                Some(wait) => {
+                    on_report(Report::Notice(&format!(
+                        "actor {} exited ({status}); restarting it in {:.1} s ({} of {} within {} s)",
+                        a.id,
+                        wait.as_secs_f64(),
+                        a.recent.len() + 1,
+                        policy.max_in_window,
+                        policy.window.as_secs()
+                    )));
+                    a.restart_at = Some(now + wait);
+                }
+                None => {
+                    let why = format!(
+                        "actor {} exited ({status}) {} times within {} s (see {})",
+                        a.id,
+                        policy.max_in_window + 1,
+                        policy.window.as_secs(),
+                        self.dir.join(format!("actor-{}.log", a.id)).display()
+                    );
+                    on_report(Report::Notice(&format!("{why}; it is not restarted again")));
+                    a.gave_up = Some(why);
+                    a.finished = true;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// When no actor is left: why those given up were (empty if all exited on their own).
+    fn all_gone(&self) -> Option<Vec<&str>> {
+        self.actors.iter().all(|a| a.finished).then(|| {
+            self.actors
+                .iter()
+                .filter_map(|a| a.gave_up.as_deref())
+                .collect()
+        })
+    }
+
+    /// Gives the actors up to `grace` to leave, then kills those still there.
+    fn finish(&mut self, grace: Duration) -> crate::Result<()> {
+        let deadline = Instant::now() + grace;
+        for a in &mut self.actors {
+            while a.child.try_wait()?.is_none() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            if a.child.try_wait()?.is_none() {
+                let _ = a.child.kill();
+                let _ = a.child.wait();
+            }
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]

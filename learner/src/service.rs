@@ -76,6 +76,79 @@ enum Fault {
     Slot(String),
 }
 
+/// The slots of one iteration while they are collected.
+struct Round<B> {
+    /// Slots waiting for an actor, in order.
+    queue: VecDeque<u32>,
+    received: Vec<Option<B>>,
+    outstanding: usize,
+    /// The actors each slot's content failed on.
+    failures: Vec<Vec<u32>>,
+    /// When each slot was handed out, and to whom.
+    leased: Vec<Option<(Instant, u32)>>,
+}
+
+impl<B> Round<B> {
+    fn new(slots: usize) -> Self {
+        Self {
+            queue: (0..slots as u32).collect(),
+            received: (0..slots).map(|_| None).collect(),
+            outstanding: slots,
+            failures: vec![Vec::new(); slots],
+            leased: vec![None; slots],
+        }
+    }
+}
+
+/// Puts back in the queue every slot not yet received whose lease (handed out at, to)
+/// `lost` says is lost; returns those slots.
+fn requeue_where<B>(
+    received: &[Option<B>],
+    leased: &mut [Option<(Instant, u32)>],
+    queue: &mut VecDeque<u32>,
+    mut lost: impl FnMut(Instant, u32) -> bool,
+) -> Vec<usize> {
+    let mut out = Vec::new();
+    for slot in 0..received.len() {
+        if received[slot].is_none() && leased[slot].is_some_and(|(since, a)| lost(since, a)) {
+            leased[slot] = None;
+            queue.push_back(slot as u32);
+            out.push(slot);
+        }
+    }
+    out
+}
+
+/// Whether a batch of the current iteration is fit for the update, and whose fault it is
+/// when not: its header's (the sender's), or its content's (the slot's).
+fn check_batch(
+    batch: &impl ReceivedBatch,
+    learner: &Learner,
+    policy_version: u64,
+) -> Result<(), Fault> {
+    let view = batch.view();
+    if let Some(why) = batch.header_error() {
+        return Err(Fault::Actor(why));
+    }
+    if view.meta.policy_version != policy_version {
+        return Err(Fault::Actor(format!(
+            "stale policy version {} (current {policy_version})",
+            view.meta.policy_version
+        )));
+    }
+    if view.input_dim != learner.network().input_dim()
+        || view.n_actions != learner.network().n_actions()
+    {
+        return Err(Fault::Actor(
+            "input size or action count differ from the network's".into(),
+        ));
+    }
+    view.validate()
+        .map_err(|e| e.to_string())
+        .and_then(|()| learner.check_behaviour(&view))
+        .map_err(Fault::Slot)
+}
+
 impl WorkQueue {
     /// A queue whose slots go back to the queue after `lease` without a batch.
     pub fn with_lease(lease: Duration) -> Self {
@@ -135,27 +208,24 @@ impl WorkQueue {
         transport.publish_weights(learner.weights())?;
         let item = |slot: u32| learner.work_item(slot);
         let slots = learner.slots();
-        let mut queue: VecDeque<u32> = (0..slots as u32).collect();
-        let mut received: Vec<Option<T::Batch>> = (0..slots).map(|_| None).collect();
-        let mut outstanding = slots;
-        let mut failures: Vec<Vec<u32>> = vec![Vec::new(); slots];
-        // When each slot was handed out, and to whom.
-        let mut leased: Vec<Option<(Instant, u32)>> = vec![None; slots];
-        while outstanding > 0 {
+        let mut round: Round<T::Batch> = Round::new(slots);
+        let Round {
+            queue,
+            received,
+            outstanding,
+            failures,
+            leased,
+        } = &mut round;
+        while *outstanding > 0 {
             if stop.load(Ordering::Relaxed) {
                 return Err(ServiceError::Stopped { iteration });
             }
             // Slots whose actor went quiet go back to the queue; a late batch from it is
             // still welcome if it comes first (a slot's content is fixed by its seed).
-            for slot in 0..slots {
-                if received[slot].is_none()
-                    && leased[slot].is_some_and(|(since, _)| since.elapsed() > self.lease)
-                {
-                    tracing::warn!("iteration {iteration} slot {slot}: lease expired, re-queued");
-                    leased[slot] = None;
-                    self.counters.slot_retries += 1;
-                    queue.push_back(slot as u32);
-                }
+            let lease = self.lease;
+            for slot in requeue_where(received, leased, queue, |since, _| since.elapsed() > lease) {
+                tracing::warn!("iteration {iteration} slot {slot}: lease expired, re-queued");
+                self.counters.slot_retries += 1;
             }
             while let (Some(&slot), Some(&actor)) = (queue.front(), self.waiting.front()) {
                 queue.pop_front();
@@ -179,17 +249,11 @@ impl WorkQueue {
                 Some(LearnerEvent::ActorGone { actor_id }) => {
                     // Its slots will never come: hand them out again now, not after the lease.
                     self.waiting.retain(|&a| a != actor_id);
-                    for slot in 0..slots {
-                        if received[slot].is_none()
-                            && leased[slot].is_some_and(|(_, a)| a == actor_id)
-                        {
-                            tracing::warn!(
-                                "iteration {iteration} slot {slot}: actor {actor_id} is gone, re-queued"
-                            );
-                            leased[slot] = None;
-                            self.counters.slot_retries += 1;
-                            queue.push_back(slot as u32);
-                        }
+                    for slot in requeue_where(received, leased, queue, |_, a| a == actor_id) {
+                        tracing::warn!(
+                            "iteration {iteration} slot {slot}: actor {actor_id} is gone, re-queued"
+                        );
+                        self.counters.slot_retries += 1;
                     }
                 }
                 Some(LearnerEvent::Batch(batch)) => {
@@ -215,29 +279,10 @@ impl WorkQueue {
                         }
                         continue;
                     }
-                    let verdict = if let Some(why) = batch.header_error() {
-                        Err(Fault::Actor(why))
-                    } else if meta.policy_version != policy_version {
-                        Err(Fault::Actor(format!(
-                            "stale policy version {} (current {policy_version})",
-                            meta.policy_version
-                        )))
-                    } else if view.input_dim != learner.network().input_dim()
-                        || view.n_actions != learner.network().n_actions()
-                    {
-                        Err(Fault::Actor(
-                            "input size or action count differ from the spec".into(),
-                        ))
-                    } else {
-                        view.validate()
-                            .map_err(|e| e.to_string())
-                            .and_then(|()| learner.check_behaviour(&view))
-                            .map_err(Fault::Slot)
-                    };
-                    match verdict {
+                    match check_batch(&batch, learner, policy_version) {
                         Ok(()) => {
                             received[slot] = Some(batch);
-                            outstanding -= 1;
+                            *outstanding -= 1;
                         }
                         Err(Fault::Actor(why)) => {
                             self.counters.rejected_batches += 1;
@@ -277,7 +322,7 @@ impl WorkQueue {
                 }
             }
         }
-        Ok(received
+        Ok(std::mem::take(received)
             .into_iter()
             .map(|b| b.expect("every slot received"))
             .collect())

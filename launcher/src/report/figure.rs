@@ -210,171 +210,219 @@ pub fn figure(
     let areas = root.split_evenly((lines, columns));
     for (area, (title, bands)) in areas.iter().zip(panels) {
         if bands.is_empty() {
-            // A cell without runs yet (a sweep under way): its title and a note, no axes.
-            let (w, h) = area.dim_in_pixel();
-            let caption = TextStyle::from(("sans-serif", 18).into_font())
-                .pos(Pos::new(HPos::Center, VPos::Top));
-            area.draw(&Text::new(title.clone(), (w as i32 / 2, 10), caption))
-                .map_err(|e| e.to_string())?;
-            let grey = BLACK.mix(0.5);
-            let note = TextStyle::from(("sans-serif", 14).into_font())
-                .color(&grey)
-                .pos(Pos::new(HPos::Center, VPos::Center));
-            area.draw(&Text::new(
-                "no runs yet",
-                (w as i32 / 2, h as i32 / 2),
-                note,
-            ))
-            .map_err(|e| e.to_string())?;
-            continue;
-        }
-        let n = bands.iter().map(|b| b.mean.len()).max().unwrap_or(1).max(2);
-        let (mut lo_raw, mut hi_raw) = (f64::INFINITY, f64::NEG_INFINITY);
-        for b in bands {
-            for (m, s) in b.mean.iter().zip(&b.std) {
-                if m.is_finite() {
-                    let s = if s.is_finite() { *s } else { 0.0 };
-                    lo_raw = lo_raw.min(m - s);
-                    hi_raw = hi_raw.max(m + s);
-                }
-            }
-        }
-        if !lo_raw.is_finite() || !hi_raw.is_finite() {
-            (lo_raw, hi_raw) = (0.0, 1.0);
-        }
-        let map = YMap::new(scale, lo_raw, hi_raw);
-        let (lo, mut hi) = (map.height(lo_raw), map.height(hi_raw));
-        if hi - lo < 1e-9 {
-            hi = lo + 1.0;
-        }
-        let pad = 0.05 * (hi - lo);
-        let mut y_desc = if scale.log {
-            format!("{y_label} (log below 0, linear above)")
+            empty_panel(area, title)?;
         } else {
-            y_label.to_string()
-        };
-        if let Some(f) = scale.floor {
-            y_desc = format!("{y_desc}, cut at {f}");
+            panel(&root, area, title, bands, y_label, scale)?;
         }
-        let mut chart = ChartBuilder::on(area)
-            .caption(title, ("sans-serif", 18))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(55)
-            .build_cartesian_2d(0f64..(n - 1) as f64, (lo - pad)..(hi + pad))
-            .map_err(|e| e.to_string())?;
-        // Whole iterations, except on an empty panel's 0..1.
-        let x_label = |x: &f64| {
-            if n > 10 {
-                format!("{x:.0}")
-            } else {
-                format!("{x}")
-            }
-        };
-        let mut mesh = chart.configure_mesh();
-        // One light line between labelled ones: plotters' default of nine is a busy grid.
-        mesh.x_desc("iteration")
-            .y_desc(y_desc)
-            .x_label_formatter(&x_label)
-            .max_light_lines(1);
-        if scale.log {
-            // plotters would put its ticks at round heights, which are not round values.
-            mesh.disable_y_mesh().y_labels(0);
-        }
-        mesh.draw().map_err(|e| e.to_string())?;
-        if scale.log {
-            let floor = scale.floor.unwrap_or(f64::NEG_INFINITY);
-            let x_end = (n - 1) as f64;
-            let mut drawn: Vec<f64> = Vec::new();
-            for t in YMap::ticks(lo_raw.max(floor), hi_raw) {
-                let h = map.height(t);
-                // -1 sits just under 0 when the negative decades are few and tall.
-                if drawn.iter().any(|d| (d - h).abs() < 0.06 * (hi - lo)) {
-                    continue;
-                }
-                drawn.push(h);
-                let grid = if t == 0.0 {
-                    BLACK.mix(0.5)
-                } else {
-                    BLACK.mix(0.15)
-                };
-                chart
-                    .draw_series(LineSeries::new([(0.0, h), (x_end, h)], grid))
-                    .map_err(|e| e.to_string())?;
-                let (x, y) = chart.backend_coord(&(0.0, h));
-                let style = TextStyle::from(("sans-serif", 12).into_font())
-                    .pos(Pos::new(HPos::Right, VPos::Center));
-                root.draw(&Text::new(format!("{t}"), (x - 6, y), style))
-                    .map_err(|e| e.to_string())?;
-            }
-        }
-        for b in bands {
-            let color = curve_color(b.color);
-            let points: Vec<(f64, f64, f64)> = b
-                .mean
-                .iter()
-                .zip(&b.std)
-                .enumerate()
-                .filter(|(_, (m, _))| m.is_finite())
-                .map(|(t, (m, s))| {
-                    let s = if s.is_finite() { *s } else { 0.0 };
-                    (t as f64, map.height(m - s), map.height(m + s))
-                })
-                .collect();
-            let mut outline: Vec<(f64, f64)> = points.iter().map(|&(t, _, up)| (t, up)).collect();
-            outline.extend(points.iter().rev().map(|&(t, down, _)| (t, down)));
-            chart
-                .draw_series(std::iter::once(Polygon::new(
-                    outline,
-                    color.mix(0.2).filled(),
-                )))
-                .map_err(|e| e.to_string())?;
-            chart
-                .draw_series(LineSeries::new(
-                    b.mean
-                        .iter()
-                        .enumerate()
-                        .filter(|(_, m)| m.is_finite())
-                        .map(|(t, m)| (t as f64, map.height(*m))),
-                    color.stroke_width(2),
-                ))
-                .map_err(|e| e.to_string())?
-                .label(&b.label)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-                });
-        }
-        // The legend goes where it hides the least of the mean curves. Its size is estimated
-        // from plotters' layout: a row of about 14 px per band and 7 px per character.
-        let (x_end, y0, y_span) = ((n - 1) as f64, lo - pad, hi - lo + 2.0 * pad);
-        let unit_curves: Vec<Vec<(f64, f64)>> = bands
-            .iter()
-            .map(|b| {
-                b.mean
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, m)| m.is_finite())
-                    .map(|(t, m)| (t as f64 / x_end, (map.height(*m) - y0) / y_span))
-                    .collect()
-            })
-            .collect();
-        let (plot_w, plot_h) = chart.plotting_area().dim_in_pixel();
-        let longest = bands
-            .iter()
-            .map(|b| b.label.chars().count())
-            .max()
-            .unwrap_or(0);
-        let box_w = (40.0 + 7.0 * longest as f64) / plot_w.max(1) as f64;
-        let box_h = (10.0 + 14.0 * bands.len() as f64) / plot_h.max(1) as f64;
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(legend_corner(&unit_curves, box_w, box_h))
-            .draw()
-            .map_err(|e| e.to_string())?;
     }
     root.present().map_err(|e| e.to_string())
+}
+
+type Area<'a> = DrawingArea<SVGBackend<'a>, plotters::coord::Shift>;
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    SVGBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// A cell without runs yet (a sweep under way): its title and a note, no axes.
+fn empty_panel(area: &Area<'_>, title: &str) -> Result<(), String> {
+    let (w, h) = area.dim_in_pixel();
+    let caption =
+        TextStyle::from(("sans-serif", 18).into_font()).pos(Pos::new(HPos::Center, VPos::Top));
+    area.draw(&Text::new(title.to_string(), (w as i32 / 2, 10), caption))
+        .map_err(|e| e.to_string())?;
+    let grey = BLACK.mix(0.5);
+    let note = TextStyle::from(("sans-serif", 14).into_font())
+        .color(&grey)
+        .pos(Pos::new(HPos::Center, VPos::Center));
+    area.draw(&Text::new(
+        "no runs yet",
+        (w as i32 / 2, h as i32 / 2),
+        note,
+    ))
+    .map_err(|e| e.to_string())
+}
+
+/// The lowest and highest `mean -+ std` of the bands ((0, 1) when none is finite).
+fn band_range(bands: &[Band]) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for b in bands {
+        for (m, s) in b.mean.iter().zip(&b.std) {
+            if m.is_finite() {
+                let s = if s.is_finite() { *s } else { 0.0 };
+                lo = lo.min(m - s);
+                hi = hi.max(m + s);
+            }
+        }
+    }
+    if !lo.is_finite() || !hi.is_finite() {
+        (lo, hi) = (0.0, 1.0);
+    }
+    (lo, hi)
+}
+
+/// One panel: axes, the bands with their mean curves, and the legend.
+fn panel(
+    root: &Area<'_>,
+    area: &Area<'_>,
+    title: &str,
+    bands: &[Band],
+    y_label: &str,
+    scale: YScale,
+) -> Result<(), String> {
+    let n = bands.iter().map(|b| b.mean.len()).max().unwrap_or(1).max(2);
+    let (lo_raw, hi_raw) = band_range(bands);
+    let map = YMap::new(scale, lo_raw, hi_raw);
+    let (lo, mut hi) = (map.height(lo_raw), map.height(hi_raw));
+    if hi - lo < 1e-9 {
+        hi = lo + 1.0;
+    }
+    let pad = 0.05 * (hi - lo);
+    let mut y_desc = if scale.log {
+        format!("{y_label} (log below 0, linear above)")
+    } else {
+        y_label.to_string()
+    };
+    if let Some(f) = scale.floor {
+        y_desc = format!("{y_desc}, cut at {f}");
+    }
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0f64..(n - 1) as f64, (lo - pad)..(hi + pad))
+        .map_err(|e| e.to_string())?;
+    // Whole iterations, except on an empty panel's 0..1.
+    let x_label = |x: &f64| {
+        if n > 10 {
+            format!("{x:.0}")
+        } else {
+            format!("{x}")
+        }
+    };
+    let mut mesh = chart.configure_mesh();
+    // One light line between labelled ones: plotters' default of nine is a busy grid.
+    mesh.x_desc("iteration")
+        .y_desc(y_desc)
+        .x_label_formatter(&x_label)
+        .max_light_lines(1);
+    if scale.log {
+        // plotters would put its ticks at round heights, which are not round values.
+        mesh.disable_y_mesh().y_labels(0);
+    }
+    mesh.draw().map_err(|e| e.to_string())?;
+    if scale.log {
+        log_ticks(root, &mut chart, &map, scale, (lo_raw, hi_raw), hi - lo, n)?;
+    }
+    for b in bands {
+        draw_band(&mut chart, b, &map)?;
+    }
+    // The legend goes where it hides the least of the mean curves. Its size is estimated
+    // from plotters' layout: a row of about 14 px per band and 7 px per character.
+    let (x_end, y0, y_span) = ((n - 1) as f64, lo - pad, hi - lo + 2.0 * pad);
+    let unit_curves: Vec<Vec<(f64, f64)>> = bands
+        .iter()
+        .map(|b| {
+            b.mean
+                .iter()
+                .enumerate()
+                .filter(|(_, m)| m.is_finite())
+                .map(|(t, m)| (t as f64 / x_end, (map.height(*m) - y0) / y_span))
+                .collect()
+        })
+        .collect();
+    let (plot_w, plot_h) = chart.plotting_area().dim_in_pixel();
+    let longest = bands
+        .iter()
+        .map(|b| b.label.chars().count())
+        .max()
+        .unwrap_or(0);
+    let box_w = (40.0 + 7.0 * longest as f64) / plot_w.max(1) as f64;
+    let box_h = (10.0 + 14.0 * bands.len() as f64) / plot_h.max(1) as f64;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(legend_corner(&unit_curves, box_w, box_h))
+        .draw()
+        .map_err(|e| e.to_string())
+}
+
+/// The y ticks of the symmetric log scale at round values, with their grid lines; labels
+/// too close to one already drawn are left out.
+fn log_ticks(
+    root: &Area<'_>,
+    chart: &mut Chart<'_, '_>,
+    map: &YMap,
+    scale: YScale,
+    (lo_raw, hi_raw): (f64, f64),
+    height: f64,
+    n: usize,
+) -> Result<(), String> {
+    let floor = scale.floor.unwrap_or(f64::NEG_INFINITY);
+    let x_end = (n - 1) as f64;
+    let mut drawn: Vec<f64> = Vec::new();
+    for t in YMap::ticks(lo_raw.max(floor), hi_raw) {
+        let h = map.height(t);
+        // -1 sits just under 0 when the negative decades are few and tall.
+        if drawn.iter().any(|d| (d - h).abs() < 0.06 * height) {
+            continue;
+        }
+        drawn.push(h);
+        let grid = if t == 0.0 {
+            BLACK.mix(0.5)
+        } else {
+            BLACK.mix(0.15)
+        };
+        chart
+            .draw_series(LineSeries::new([(0.0, h), (x_end, h)], grid))
+            .map_err(|e| e.to_string())?;
+        let (x, y) = chart.backend_coord(&(0.0, h));
+        let style = TextStyle::from(("sans-serif", 12).into_font())
+            .pos(Pos::new(HPos::Right, VPos::Center));
+        root.draw(&Text::new(format!("{t}"), (x - 6, y), style))
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+/// A band: the `mean -+ std` area, the mean curve over it, and its legend entry.
+fn draw_band(chart: &mut Chart<'_, '_>, b: &Band, map: &YMap) -> Result<(), String> {
+    let color = curve_color(b.color);
+    let points: Vec<(f64, f64, f64)> = b
+        .mean
+        .iter()
+        .zip(&b.std)
+        .enumerate()
+        .filter(|(_, (m, _))| m.is_finite())
+        .map(|(t, (m, s))| {
+            let s = if s.is_finite() { *s } else { 0.0 };
+            (t as f64, map.height(m - s), map.height(m + s))
+        })
+        .collect();
+    let mut outline: Vec<(f64, f64)> = points.iter().map(|&(t, _, up)| (t, up)).collect();
+    outline.extend(points.iter().rev().map(|&(t, down, _)| (t, down)));
+    chart
+        .draw_series(std::iter::once(Polygon::new(
+            outline,
+            color.mix(0.2).filled(),
+        )))
+        .map_err(|e| e.to_string())?;
+    chart
+        .draw_series(LineSeries::new(
+            b.mean
+                .iter()
+                .enumerate()
+                .filter(|(_, m)| m.is_finite())
+                .map(|(t, m)| (t as f64, map.height(*m))),
+            color.stroke_width(2),
+        ))
+        .map_err(|e| e.to_string())?
+        .label(&b.label)
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+    Ok(())
 }
 
 /// A file name for a metric: `rollout/disc_return_mean` -> `rollout-disc_return_mean`.

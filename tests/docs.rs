@@ -101,19 +101,21 @@ fn nothing_points_outside_the_repository() {
     let mut all = Vec::new();
     files(Path::new(ROOT), &mut all);
     let this = Path::new(ROOT).join("tests/docs.rs");
+    // The sibling folder the project was started from, and its notes: built from parts, so
+    // that this file names no path outside the repository itself.
+    let outside = [["..", "shared"].join("/"), ["reference", "implementations"].join("-")];
     let mut bad = Vec::new();
     for file in all.iter().filter(|f| **f != this) {
         let text = std::fs::read_to_string(file).unwrap();
         for (n, line) in text.lines().enumerate() {
-            // The specification's own file names without `docs/`, and the sibling folders
-            // the project was started from, are outside any clone.
+            // The specification's own file names without `docs/` are outside any clone.
             let bare = ["algorithms.md", "environments.md", "architecture.md"]
                 .iter()
                 .any(|f| {
                     line.match_indices(f)
                         .any(|(at, _)| !line[..at].ends_with("docs/"))
                 });
-            if bare || line.contains("../shared") || line.contains("reference-implementations") {
+            if bare || outside.iter().any(|o| line.contains(o.as_str())) {
                 bad.push(format!("{}:{}: {line}", file.display(), n + 1));
             }
         }

@@ -16,19 +16,48 @@ use crate::run::{create_run_dir, default_run_dir, train_in_process_until};
 use crate::ui::Reporter;
 
 /// What the command line says about the run (the `launcher` flags without a subcommand).
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, clap::Args)]
 pub struct LaunchArgs {
+    /// Actor processes; 0 runs actors and the learner in this process [default: 0, or
+    /// what the resumed run used].
+    #[arg(long, allow_hyphen_values = true)]
     pub actors: Option<usize>,
+    /// Environment id; picks `configs/<ID>.toml` unless --config is given (one of the two is
+    /// needed): fvrs-5-5-full, fvrs-5-5-noise, fvrs-5-7-full, fvrs-5-7-noise, fvrs-7-8-full, fvrs-7-8-noise, rocksample-4-4, rocksample-5-5, rocksample-5-7, rocksample-7-8, rocksample-11-11, pocman.
+    #[arg(long, value_name = "ID")]
     pub env: Option<String>,
+    /// cops-cg, cops-gd, trpo, trpo-ent, tnpg, vpg, rwr, cem or cma-es.
+    #[arg(long, value_parser = parse_algo)]
     pub algo: Option<Algo>,
+    /// Iterations in all (with --resume: the run's new total) [default: the config's].
+    // Hyphen values reach the parser, so `-5` is refused naming the flag.
+    #[arg(long, allow_hyphen_values = true, value_parser = clap::value_parser!(u64).range(1..))]
     pub iterations: Option<u64>,
+    /// The run's seed [default: the config's, 0 in the shipped ones].
+    #[arg(long, allow_hyphen_values = true)]
     pub seed: Option<u64>,
+    /// A config file to start from instead of the built-in one.
+    #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
+    /// Overrides a config key, e.g. `--set algorithm.kl_bound=0.02` (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     pub sets: Vec<String>,
+    /// A user's own actor binary, called with `--run-id ID --actor-id N --config FILE`.
+    #[arg(long, value_name = "PATH")]
     pub actor_cmd: Option<PathBuf>,
+    /// Where the run's files go (default `runs/<env>__<algo>__s<seed>__<time>`).
+    #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
+    /// Actor threads of the single-process mode [default: the number of cores].
+    #[arg(long, value_name = "N", allow_hyphen_values = true, value_parser = clap::value_parser!(u64).range(1..=4096))]
     pub threads: Option<u64>,
+    /// Continues the run in DIR from its newest checkpoint, with its own config.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["env", "algo", "seed", "config", "sets", "run_dir"])]
     pub resume: Option<PathBuf>,
+}
+
+fn parse_algo(s: &str) -> std::result::Result<Algo, String> {
+    s.parse()
 }
 
 /// How a run was launched, kept in its directory so that `--resume` can do it again.

@@ -8,7 +8,6 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
-use learner::Algo;
 
 #[derive(Parser)]
 #[command(
@@ -20,42 +19,8 @@ use learner::Algo;
 struct Cli {
     #[command(subcommand)]
     command: Option<Tool>,
-    /// Actor processes; 0 runs actors and the learner in this process [default: 0, or
-    /// what the resumed run used].
-    #[arg(long, allow_hyphen_values = true)]
-    actors: Option<usize>,
-    /// Environment id; picks `configs/<ID>.toml` unless --config is given (one of the two is
-    /// needed): fvrs-5-5-full, fvrs-5-5-noise, fvrs-5-7-full, fvrs-5-7-noise, fvrs-7-8-full, fvrs-7-8-noise, rocksample-4-4, rocksample-5-5, rocksample-5-7, rocksample-7-8, rocksample-11-11, pocman.
-    #[arg(long, value_name = "ID")]
-    env: Option<String>,
-    /// cops-cg, cops-gd, trpo, trpo-ent, tnpg, vpg, rwr, cem or cma-es.
-    #[arg(long, value_parser = parse_algo)]
-    algo: Option<Algo>,
-    /// Iterations in all (with --resume: the run's new total) [default: the config's].
-    // Hyphen values reach the parser, so `-5` is refused naming the flag.
-    #[arg(long, allow_hyphen_values = true, value_parser = clap::value_parser!(u64).range(1..))]
-    iterations: Option<u64>,
-    /// The run's seed [default: the config's, 0 in the shipped ones].
-    #[arg(long, allow_hyphen_values = true)]
-    seed: Option<u64>,
-    /// A config file to start from instead of the built-in one.
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    /// Overrides a config key, e.g. `--set algorithm.kl_bound=0.02` (repeatable).
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-    sets: Vec<String>,
-    /// A user's own actor binary, called with `--run-id ID --actor-id N --config FILE`.
-    #[arg(long, value_name = "PATH")]
-    actor_cmd: Option<PathBuf>,
-    /// Where the run's files go (default `runs/<env>__<algo>__s<seed>__<time>`).
-    #[arg(long, value_name = "DIR")]
-    run_dir: Option<PathBuf>,
-    /// Actor threads of the single-process mode [default: the number of cores].
-    #[arg(long, value_name = "N", allow_hyphen_values = true, value_parser = clap::value_parser!(u64).range(1..=4096))]
-    threads: Option<u64>,
-    /// Continues the run in DIR from its newest checkpoint, with its own config.
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["env", "algo", "seed", "config", "sets", "run_dir"])]
-    resume: Option<PathBuf>,
+    #[command(flatten)]
+    run: launcher::launch::LaunchArgs,
 }
 
 /// What else the launcher does besides training one run.
@@ -63,43 +28,7 @@ struct Cli {
 enum Tool {
     /// Runs an experiment's grid (`configs/experiments/NAME.toml`, or a file) and writes its
     /// table (table.md, table.csv) and figures (SVG); finished runs are skipped.
-    Reproduce {
-        /// table-3.1, table-3.2, table-3.3, figure-3.2, figure-3.7, grid-search,
-        /// grid-floors, spec-choices, cops-longer, sensor-range, rejected-steps, cg-damping,
-        /// gd-settings, kappa-noise, pocman-cops, cops-probes, edge-rule, trpo-step,
-        /// trpo-baseline, discount-from, penalty-scale, grid-search-p10, table-3.1-p100,
-        /// table-3.2-p100, table-3.3-p100, figure-3.2-p100 (those four: the tables under the
-        /// penalty of -100), or a file.
-        experiment: String,
-        /// Seeds per cell (1..=N) instead of the experiment's.
-        #[arg(long)]
-        seeds: Option<u64>,
-        /// Iterations per run instead of the experiment's (kept apart: results/NAME-itN).
-        #[arg(long)]
-        iterations: Option<u64>,
-        /// Runs at a time [default: the number of cores].
-        #[arg(long)]
-        jobs: Option<usize>,
-        /// Where the table and figures go [default: results/NAME].
-        #[arg(long, value_name = "DIR")]
-        out: Option<PathBuf>,
-        /// The folder that holds results/NAME [default: results].
-        #[arg(long, value_name = "DIR")]
-        results: Option<PathBuf>,
-        /// Overrides a config key of every run (repeatable; such runs are kept apart).
-        #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-        sets: Vec<String>,
-        /// Only write the table and figures of the runs finished so far.
-        #[arg(long)]
-        report_only: bool,
-        /// Only say which runs are finished, under way and still to run; change nothing.
-        #[arg(long, conflicts_with = "report_only")]
-        status: bool,
-        /// Runs only the matching cells, e.g. `--only env=pocman-cnn --only variant=linear`
-        /// (keys env, algo, variant, seed; comma-separated values; repeatable).
-        #[arg(long, value_name = "KEY=VALUE")]
-        only: Vec<String>,
-    },
+    Reproduce(launcher::tools::ReproduceArgs),
     /// Learning curves of any runs (one line each), as SVGs.
     Plot {
         /// Run directories (each holds a metrics.csv).
@@ -133,33 +62,7 @@ enum Tool {
     /// actors, SIGKILL of the learner followed by a resume; then its deterministic metrics
     /// are compared with the same run undisturbed (`--actors 0`). Exit 0 when they are
     /// identical and no shared memory is left; 1 otherwise.
-    Soak {
-        /// Environment id (its `configs/<ID>.toml`).
-        #[arg(long, value_name = "ID", default_value = "fvrs-5-7-noise")]
-        env: String,
-        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=16))]
-        actors: u64,
-        #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(2..))]
-        iterations: u64,
-        /// SIGKILLs of a random actor, at random iterations.
-        #[arg(long, default_value_t = 100)]
-        actor_kills: usize,
-        /// SIGKILLs of the learner, spread evenly; each is followed by a resume.
-        #[arg(long, default_value_t = 3)]
-        learner_kills: usize,
-        /// SIGSTOPs of a random actor for 0.5-5 s each [default: a tenth of the kills].
-        #[arg(long)]
-        stops: Option<usize>,
-        /// The run's seed, and the chaos' (which process, when).
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Overrides a config key of the run (repeatable).
-        #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-        sets: Vec<String>,
-        /// Where the two runs go [default: runs/soak-<env>-s<seed>-<time>].
-        #[arg(long, value_name = "DIR")]
-        out: Option<PathBuf>,
-    },
+    Soak(launcher::tools::SoakArgs),
     /// Re-runs finished runs from their own config.toml (in one process) and compares their
     /// deterministic metrics with the recorded ones, value for value. Exit 0 when every run
     /// is identical, 1 otherwise.
@@ -192,39 +95,10 @@ enum Tool {
 /// Set by Ctrl-C (or SIGTERM): stop after the current iteration, stop the children, clean up.
 static STOP: AtomicBool = AtomicBool::new(false);
 
-fn parse_algo(s: &str) -> Result<Algo, String> {
-    s.parse()
-}
-
 fn tool(tool: Tool) -> launcher::Result<()> {
     use launcher::tools;
     match tool {
-        Tool::Reproduce {
-            experiment,
-            seeds,
-            iterations,
-            jobs,
-            out,
-            results,
-            sets,
-            report_only,
-            status,
-            only,
-        } => tools::reproduce(
-            tools::ReproduceArgs {
-                experiment,
-                seeds,
-                iterations,
-                jobs,
-                out,
-                results,
-                sets,
-                report_only,
-                status,
-                only,
-            },
-            &STOP,
-        ),
+        Tool::Reproduce(args) => tools::reproduce(args, &STOP),
         Tool::Plot { runs, out, metrics } => tools::plot(runs, out, metrics),
         Tool::Trace {
             run,
@@ -233,30 +107,7 @@ fn tool(tool: Tool) -> launcher::Result<()> {
             sets,
             out,
         } => tools::trace(run, episodes, seed, sets, out),
-        Tool::Soak {
-            env,
-            actors,
-            iterations,
-            actor_kills,
-            learner_kills,
-            stops,
-            seed,
-            sets,
-            out,
-        } => tools::soak(
-            tools::SoakArgs {
-                env,
-                actors,
-                iterations,
-                actor_kills,
-                learner_kills,
-                stops,
-                seed,
-                sets,
-                out,
-            },
-            &STOP,
-        ),
+        Tool::Soak(args) => tools::soak(args, &STOP),
         Tool::Verify { runs, iterations } => tools::verify(runs, iterations, &STOP),
         Tool::Eval {
             run,
@@ -271,20 +122,7 @@ fn run(cli: Cli) -> launcher::Result<()> {
     if let Some(t) = cli.command {
         return tool(t);
     }
-    let args = launcher::launch::LaunchArgs {
-        actors: cli.actors,
-        env: cli.env,
-        algo: cli.algo,
-        iterations: cli.iterations,
-        seed: cli.seed,
-        config: cli.config,
-        sets: cli.sets,
-        actor_cmd: cli.actor_cmd,
-        run_dir: cli.run_dir,
-        threads: cli.threads,
-        resume: cli.resume,
-    };
-    launcher::launch::launch(&args, &STOP)
+    launcher::launch::launch(&cli.run, &STOP)
 }
 
 fn main() -> ExitCode {

@@ -242,34 +242,6 @@ fn chaos(
     }
 }
 
-/// The deterministic columns of a run's metrics, one string per iteration.
-fn deterministic_rows(dir: &Path) -> crate::Result<Vec<String>> {
-    let path = dir.join("metrics.csv");
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| crate::Error::failed(format!("{}: {e}", path.display())))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let columns: Vec<usize> = DETERMINISTIC_COLUMNS
-        .iter()
-        .map(|c| {
-            header
-                .iter()
-                .position(|h| h == c)
-                .ok_or_else(|| crate::Error::failed(format!("{}: no column {c}", path.display())))
-        })
-        .collect::<crate::Result<_>>()?;
-    Ok(lines
-        .map(|l| {
-            let cells: Vec<&str> = l.split(',').collect();
-            columns
-                .iter()
-                .map(|&i| cells.get(i).copied().unwrap_or(""))
-                .collect::<Vec<_>>()
-                .join(",")
-        })
-        .collect())
-}
-
 /// The last value of `column` in a run's metrics.
 fn last_value(dir: &Path, column: &str) -> String {
     let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap_or_default();
@@ -351,8 +323,14 @@ pub fn soak(options: &SoakOptions, stop: &AtomicBool) -> crate::Result<SoakRepor
     outcome?;
     let soak_s = started.elapsed().as_secs_f64();
 
-    let (a, b) = (deterministic_rows(&calm)?, deterministic_rows(&hit)?);
-    let first_difference = (0..a.len().max(b.len())).find(|&i| a.get(i) != b.get(i));
+    // The same comparison as `launcher verify`: every deterministic value, as text.
+    let (a, b) = (
+        crate::verify::metrics_text(&calm)?,
+        crate::verify::metrics_text(&hit)?,
+    );
+    let rows = |t: &str| t.lines().count().saturating_sub(1);
+    let (_, difference) = crate::verify::compare(&a, &b, rows(&a).max(rows(&b)));
+    let first_difference = difference.map(|d| d.iteration);
     Ok(SoakReport {
         iterations: config.run.iterations,
         actor_kills: struck.actor_kills.load(Ordering::Relaxed),
@@ -363,7 +341,7 @@ pub fn soak(options: &SoakOptions, stop: &AtomicBool) -> crate::Result<SoakRepor
         slot_retries: last_value(&hit, "actors/slot_retries"),
         rejected_batches: last_value(&hit, "actors/rejected_batches"),
         first_difference,
-        rows: a.len(),
+        rows: rows(&b),
         calm_s,
         soak_s,
         files_left: protocol::transport::iceoryx::run_files(&run_id),

@@ -127,15 +127,28 @@ impl CellFilter {
 }
 
 /// The command line's choices; `None` keeps the experiment's or the default.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, clap::Args)]
 pub struct SweepFlags {
+    /// Seeds per cell (1..=N) instead of the experiment's.
+    #[arg(long)]
     pub seeds: Option<u64>,
+    /// Iterations per run instead of the experiment's (kept apart: results/NAME-itN).
+    #[arg(long)]
     pub iterations: Option<u64>,
+    /// Runs at a time [default: the number of cores].
+    #[arg(long)]
     pub jobs: Option<usize>,
+    /// Where the table and figures go [default: results/NAME].
+    #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// The folder holding `results/<name>` (default `results`).
+    /// The folder that holds results/NAME [default: results].
+    #[arg(long, value_name = "DIR")]
     pub results: Option<PathBuf>,
+    /// Overrides a config key of every run (repeatable; such runs are kept apart).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     pub sets: Vec<String>,
+    /// Only write the table and figures of the runs finished so far.
+    #[arg(long)]
     pub report_only: bool,
 }
 

@@ -13,17 +13,23 @@ use crate::sweep::{CellFilter, SweepFlags, SweepOptions};
 use crate::ui::{SweepLog, duration};
 
 /// `launcher reproduce`: which experiment, and how.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, clap::Args)]
 pub struct ReproduceArgs {
+    /// table-3.1, table-3.2, table-3.3, figure-3.2, figure-3.7, grid-search,
+    /// grid-floors, spec-choices, cops-longer, sensor-range, rejected-steps, cg-damping,
+    /// gd-settings, kappa-noise, pocman-cops, cops-probes, edge-rule, trpo-step,
+    /// trpo-baseline, discount-from, penalty-scale, grid-search-p10, table-3.1-p100,
+    /// table-3.2-p100, table-3.3-p100, figure-3.2-p100 (those four: the tables under the
+    /// penalty of -100), or a file.
     pub experiment: String,
-    pub seeds: Option<u64>,
-    pub iterations: Option<u64>,
-    pub jobs: Option<usize>,
-    pub out: Option<PathBuf>,
-    pub results: Option<PathBuf>,
-    pub sets: Vec<String>,
-    pub report_only: bool,
+    #[command(flatten)]
+    pub flags: SweepFlags,
+    /// Only say which runs are finished, under way and still to run; change nothing.
+    #[arg(long, conflicts_with = "report_only")]
     pub status: bool,
+    /// Runs only the matching cells, e.g. `--only env=pocman-cnn --only variant=linear`
+    /// (keys env, algo, variant, seed; comma-separated values; repeatable).
+    #[arg(long, value_name = "KEY=VALUE")]
     pub only: Vec<String>,
 }
 
@@ -32,26 +38,11 @@ pub struct ReproduceArgs {
 pub fn reproduce(args: ReproduceArgs, stop: &AtomicBool) -> Result<()> {
     let ReproduceArgs {
         experiment,
-        seeds,
-        iterations,
-        jobs,
-        out,
-        results,
-        sets,
-        report_only,
+        flags,
         status,
         only,
     } = args;
     let e = Experiment::load(&experiment)?;
-    let flags = SweepFlags {
-        seeds,
-        iterations,
-        jobs,
-        out,
-        results,
-        sets,
-        report_only,
-    };
     let mut options = SweepOptions::new(&experiment, &e, flags);
     let cells = e.cells(options.seeds);
     options.only = CellFilter::parse(&only, &cells).map_err(ConfigError)?;
@@ -186,16 +177,32 @@ pub fn trace(
 }
 
 /// `launcher soak`: the run and the faults.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, clap::Args)]
 pub struct SoakArgs {
+    /// Environment id (its `configs/<ID>.toml`).
+    #[arg(long, value_name = "ID", default_value = "fvrs-5-7-noise")]
     pub env: String,
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=16))]
     pub actors: u64,
+    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(2..))]
     pub iterations: u64,
+    /// SIGKILLs of a random actor, at random iterations.
+    #[arg(long, default_value_t = 100)]
     pub actor_kills: usize,
+    /// SIGKILLs of the learner, spread evenly; each is followed by a resume.
+    #[arg(long, default_value_t = 3)]
     pub learner_kills: usize,
+    /// SIGSTOPs of a random actor for 0.5-5 s each [default: a tenth of the kills].
+    #[arg(long)]
     pub stops: Option<usize>,
+    /// The run's seed, and the chaos' (which process, when).
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Overrides a config key of the run (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     pub sets: Vec<String>,
+    /// Where the two runs go [default: runs/soak-<env>-s<seed>-<time>].
+    #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
 }
 

@@ -4,7 +4,6 @@
 //! bits. This is how a reader checks a committed result, and how a refactoring shows that it
 //! changed no result.
 
-use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
@@ -54,25 +53,21 @@ impl Verdict {
     }
 }
 
-/// A metrics file as text (`metrics.csv`, or a sweep's `metrics.csv.gz`).
-fn metrics_text(dir: &Path) -> Result<String, ConfigError> {
+/// A run's metrics as text (`metrics.csv`, or a sweep's `metrics.csv.gz`).
+pub(crate) fn metrics_text(dir: &Path) -> Result<String, ConfigError> {
     let plain = dir.join("metrics.csv");
-    let gz = dir.join("metrics.csv.gz");
-    let fail = |p: &Path, e: &dyn std::fmt::Display| ConfigError(format!("{}: {e}", p.display()));
-    if plain.exists() {
-        return std::fs::read_to_string(&plain).map_err(|e| fail(&plain, &e));
-    }
-    let bytes = std::fs::read(&gz).map_err(|e| {
-        ConfigError(format!(
-            "{}: not a finished run (no metrics.csv or metrics.csv.gz: {e})",
+    let path = if plain.exists() {
+        plain
+    } else {
+        dir.join("metrics.csv.gz")
+    };
+    if !path.exists() {
+        return Err(ConfigError(format!(
+            "{}: not a finished run (no metrics.csv or metrics.csv.gz)",
             dir.display()
-        ))
-    })?;
-    let mut text = String::new();
-    flate2::read::GzDecoder::new(&bytes[..])
-        .read_to_string(&mut text)
-        .map_err(|e| fail(&gz, &e))?;
-    Ok(text)
+        )));
+    }
+    crate::report::read_text(&path).map_err(ConfigError)
 }
 
 /// The deterministic columns of a metrics text: (names, rows of values), in the order of

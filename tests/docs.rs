@@ -103,7 +103,10 @@ fn nothing_points_outside_the_repository() {
     let this = Path::new(ROOT).join("tests/docs.rs");
     // The sibling folder the project was started from, and its notes: built from parts, so
     // that this file names no path outside the repository itself.
-    let outside = [["..", "shared"].join("/"), ["reference", "implementations"].join("-")];
+    let outside = [
+        ["..", "shared"].join("/"),
+        ["reference", "implementations"].join("-"),
+    ];
     let mut bad = Vec::new();
     for file in all.iter().filter(|f| **f != this) {
         let text = std::fs::read_to_string(file).unwrap();

@@ -199,6 +199,14 @@ impl Processes {
     /// Waits up to `limit` for it to exit: its exit code and what it wrote to a piped
     /// stderr. Panics (and the guard then kills it) when it does not exit in time.
     pub fn finish(&mut self, which: Started, limit: Duration) -> (Option<i32>, String) {
+        // Drained while it runs: a child that fills the pipe would otherwise never exit.
+        let reader = self.child(which).stderr.take().map(|mut pipe| {
+            std::thread::spawn(move || {
+                let mut text = String::new();
+                let _ = pipe.read_to_string(&mut text);
+                text
+            })
+        });
         let deadline = Instant::now() + limit;
         let code = loop {
             if let Some(code) = self.exited(which) {
@@ -213,10 +221,7 @@ impl Processes {
         let mut child = self.children[which.0].take().expect("a child");
         // Reaped by `try_wait` already; this returns its status at once.
         let _ = child.wait();
-        let mut stderr = String::new();
-        if let Some(mut pipe) = child.stderr.take() {
-            let _ = pipe.read_to_string(&mut stderr);
-        }
+        let stderr = reader.map_or_else(String::new, |r| r.join().unwrap_or_default());
         (code, stderr)
     }
 }

@@ -8,6 +8,7 @@
 //! * [`trust_region`]: the full natural step's size and the backtracking search that
 //!   COPS-CG, TRPO and TNPG share.
 //! * [`dual`]: the COPS dual over (eta, omega) with its analytic gradient and Hessian.
+//! * [`exploration`]: pseudocount exploration from factored CTS density models (Chapter 4).
 //! * [`adam`]: the one Adam that VPG, COPS-GD and the compatible baseline use.
 //! * [`batch`], [`baseline`]: returns, the three baselines, advantage centring.
 //! * [`metrics`]: the metrics row and `metrics.csv`.
@@ -27,6 +28,7 @@ pub mod cops_gd;
 pub mod driver;
 pub mod dual;
 pub mod es;
+pub mod exploration;
 pub mod metrics;
 pub mod natural;
 pub mod rwr;

@@ -54,6 +54,13 @@ impl TensorWriter {
         ));
     }
 
+    /// A u32 vector (the density models' counts and tree links).
+    pub fn u32_vector(&mut self, name: &str, values: &[u32]) {
+        let bytes = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.named
+            .push((name.into(), Dtype::U32, vec![values.len()], bytes));
+    }
+
     /// An f32 tensor of any shape (the per-layer copies of the policy, for other readers).
     pub(super) fn f32_tensor(&mut self, name: &str, shape: Vec<usize>, values: &[f64]) {
         let bytes = f32_bytes(values.iter().map(|&v| v as f32));
@@ -88,6 +95,19 @@ impl TensorReader<'_> {
     pub fn required(&self, name: &str) -> Result<Vec<f64>, CheckpointError> {
         self.vector(name)?
             .ok_or_else(|| self.error(format!("no tensor `{name}`")))
+    }
+
+    /// The u32 vector `name`, which must be there.
+    pub fn required_u32(&self, name: &str) -> Result<Vec<u32>, CheckpointError> {
+        match self.tensors.tensor(name) {
+            Err(_) => Err(self.error(format!("no tensor `{name}`"))),
+            Ok(view) if view.dtype() == Dtype::U32 && view.shape().len() == 1 => Ok(view
+                .data()
+                .chunks_exact(4)
+                .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect()),
+            Ok(_) => Err(self.error(format!("`{name}` is not a u32 vector"))),
+        }
     }
 
     /// The f64 vector `name` of exactly `n` values.

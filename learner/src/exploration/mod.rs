@@ -1,0 +1,411 @@
+//! Pseudocount exploration (thesis Chapter 4; Bellemare et al. 2016): a density model over
+//! the histories the policy sees, and the reward bonus its pseudocounts give
+//! (`docs/algorithms.md` Section 9).
+//!
+//! * [`cts`]: one context tree switching model.
+//! * [`history`]: a policy input read back into its rows' observations and actions.
+//! * [`Exploration`]: the factored models over those (timestep-dependent CTS, thesis Figure
+//!   4.2; FAC-CTS, Figure 4.3) and the bonus of each step of a batch.
+//!
+//! The learner owns the model, so the counts are global over actors. A batch is seen in its
+//! deterministic order (slot, episode, step), never in arrival order; the factors are
+//! independent, so they learn in parallel, each over the whole batch in that order, and the
+//! per-step sums over factors are taken in factor order: the bonuses do not depend on the
+//! number of actors or threads.
+
+pub mod cts;
+pub mod history;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{CheckpointError, TensorReader, TensorWriter};
+use cts::{Cts, Prior};
+use history::{Layout, Row};
+use protocol::EnvSpec;
+
+/// Which density model, if any.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelKind {
+    #[default]
+    None,
+    /// One CTS per history row, predicting the row's (observation, action) symbol from the
+    /// rows before it (thesis 4.3, Figure 4.2).
+    CtsTimestep,
+    /// One binary CTS per observation bit, over every row, conditioned on the row's action,
+    /// its earlier bits and the rows before it (thesis 4.3, Figure 4.3, after FAC-CTW).
+    FacCts,
+}
+
+/// How a pseudocount becomes a bonus.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Bonus {
+    /// Bellemare et al.: `c / sqrt(N + 0.01)`.
+    #[default]
+    Pseudocount,
+    /// The thesis' equation 4.1: `c sqrt(ln max(N(h), 1) / (N(h, a) + 0.01))`, with `N(h, a)`
+    /// from the model extended by one factor predicting the action.
+    Ucb,
+}
+
+/// `[exploration]`: every key but `model` is an option of the models, and an error when
+/// `model = "none"`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExplorationConfig {
+    #[serde(default)]
+    pub model: ModelKind,
+    /// The bonus scale (default 0.01).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub c: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bonus: Option<Bonus>,
+    /// The history rows before a row that its context holds (default 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prior: Option<Prior>,
+    /// The nodes the whole model may hold, shared evenly by its factors (default 10 M,
+    /// about 1 GB at most); a factor at its share stops growing and predicts from the nodes
+    /// it has (`explore/refused` counts the nodes it did not make).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub node_budget: Option<usize>,
+}
+
+pub const DEFAULT_C: f64 = 0.01;
+pub const DEFAULT_DEPTH: usize = 1;
+pub const DEFAULT_NODE_BUDGET: usize = 10_000_000;
+/// A context beyond this many symbols is refused: deeper trees learn nothing more here and
+/// cost time on every update.
+const MAX_TREE_DEPTH: usize = 64;
+
+impl ExplorationConfig {
+    pub fn is_none(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// Checks the values, and that no option is named without a model to read it.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.model == ModelKind::None {
+            let named: Vec<&str> = [
+                ("c", self.c.is_some()),
+                ("bonus", self.bonus.is_some()),
+                ("depth", self.depth.is_some()),
+                ("prior", self.prior.is_some()),
+                ("node_budget", self.node_budget.is_some()),
+            ]
+            .iter()
+            .filter(|(_, set)| *set)
+            .map(|(k, _)| *k)
+            .collect();
+            if let Some(key) = named.first() {
+                return Err(format!(
+                    "[exploration] {key}: no model reads it (model = \"none\"); set model = \
+                     \"cts-timestep\" or \"fac-cts\", or remove it"
+                ));
+            }
+        }
+        if let Some(c) = self.c
+            && !(c.is_finite() && c >= 0.0)
+        {
+            return Err(format!(
+                "[exploration] c = {c}: must be a finite number >= 0"
+            ));
+        }
+        if self.node_budget == Some(0) {
+            return Err("[exploration] node_budget = 0: must be at least 1".into());
+        }
+        if let Some(d) = self.depth
+            && d > 15
+        {
+            return Err(format!(
+                "[exploration] depth = {d}: at most 15 history rows"
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What a factor predicts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Target {
+    /// The symbol of row `r` (timestep model).
+    Row(usize),
+    /// The position (RockSample, FVRS): no context.
+    Position,
+    /// Bit `j` of every filled row (FAC-CTS).
+    Bit(usize),
+    /// The step's action, after the newest row (the `ucb` bonus' `N(h, a)`).
+    Action,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+struct Factor {
+    target: Target,
+    tree: Cts,
+}
+
+/// The per-iteration figures of the model (deterministic).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ExplorationMetrics {
+    pub bonus_mean: f64,
+    pub bonus_max: f64,
+    pub nodes: u64,
+    pub bytes: u64,
+    pub refused: u64,
+}
+
+/// A factored density model over histories and its bonus.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Exploration {
+    kind: ModelKind,
+    bonus: Bonus,
+    c: f64,
+    depth: usize,
+    layout: Layout,
+    factors: Vec<Factor>,
+}
+
+/// A step's rows, newest first.
+type Rows = Vec<Row>;
+
+impl Exploration {
+    /// The model `config` names for `spec`'s env; `None` when it names none.
+    pub fn new(config: &ExplorationConfig, spec: &EnvSpec) -> Result<Option<Self>, String> {
+        config.validate()?;
+        if config.model == ModelKind::None {
+            return Ok(None);
+        }
+        let layout = Layout::of(spec)?;
+        let depth = config.depth.unwrap_or(DEFAULT_DEPTH);
+        let prior = config.prior.unwrap_or_default();
+        let bonus = config.bonus.unwrap_or_default();
+        let mut targets = Vec::new();
+        if layout.positions() > 0 {
+            targets.push(Target::Position);
+        }
+        match config.model {
+            ModelKind::CtsTimestep => targets.extend((0..layout.rows).map(Target::Row)),
+            ModelKind::FacCts => targets.extend((0..layout.obs_bits()).map(Target::Bit)),
+            ModelKind::None => unreachable!("handled above"),
+        }
+        if bonus == Bonus::Ucb {
+            targets.push(Target::Action);
+        }
+        let share = config.node_budget.unwrap_or(DEFAULT_NODE_BUDGET) / targets.len();
+        let mut factors = Vec::with_capacity(targets.len());
+        for target in targets {
+            let (tree_depth, alphabet) = shape(target, &layout, depth, spec.n_actions);
+            if tree_depth > MAX_TREE_DEPTH {
+                return Err(format!(
+                    "[exploration] depth = {depth}: {tree_depth} context symbols per bit are \
+                     more than {MAX_TREE_DEPTH}"
+                ));
+            }
+            factors.push(Factor {
+                target,
+                tree: Cts::new(tree_depth, alphabet, prior, share.max(1)),
+            });
+        }
+        Ok(Some(Self {
+            kind: config.model,
+            bonus,
+            c: config.c.unwrap_or(DEFAULT_C),
+            depth,
+            layout,
+            factors,
+        }))
+    }
+
+    pub fn kind(&self) -> ModelKind {
+        self.kind
+    }
+
+    /// The bonus of every step of a batch (`inputs` row-major, `input_dim` per step), in
+    /// the batch's order, learning each history as it goes; with the model's figures.
+    pub fn bonuses(
+        &mut self,
+        inputs: &[f32],
+        actions: &[u32],
+        input_dim: usize,
+    ) -> (Vec<f64>, ExplorationMetrics) {
+        let n = actions.len();
+        let steps: Vec<Rows> = inputs
+            .chunks_exact(input_dim)
+            .map(|input| {
+                (0..self.layout.rows)
+                    .map(|r| self.layout.row(input, r))
+                    .collect()
+            })
+            .collect();
+        let positions: Vec<u32> = inputs
+            .chunks_exact(input_dim)
+            .map(|input| self.layout.position(input).unwrap_or(0))
+            .collect();
+        let (layout, depth) = (&self.layout, self.depth);
+        // Each factor's (ln rho, ln rho') per step; factors are independent.
+        let per_factor: Vec<Vec<(f64, f64)>> = self
+            .factors
+            .par_iter_mut()
+            .map(|f| f.learn(layout, depth, &steps, &positions, actions))
+            .collect();
+        let mut bonuses = Vec::with_capacity(n);
+        for i in 0..n {
+            let (mut before, mut after) = (0.0, 0.0);
+            let mut action = (0.0, 0.0);
+            for (f, gains) in self.factors.iter().zip(&per_factor) {
+                if f.target == Target::Action {
+                    action = gains[i];
+                } else {
+                    before += gains[i].0;
+                    after += gains[i].1;
+                }
+            }
+            let history = pseudocount(before, after);
+            bonuses.push(match self.bonus {
+                Bonus::Pseudocount => self.c / (history + 0.01).sqrt(),
+                Bonus::Ucb => {
+                    let with_action = pseudocount(before + action.0, after + action.1);
+                    self.c * (history.max(1.0).ln() / (with_action + 0.01)).sqrt()
+                }
+            });
+        }
+        let metrics = ExplorationMetrics {
+            bonus_mean: bonuses.iter().sum::<f64>() / n.max(1) as f64,
+            bonus_max: bonuses.iter().copied().fold(0.0, f64::max),
+            nodes: self.factors.iter().map(|f| f.tree.nodes() as u64).sum(),
+            bytes: self.factors.iter().map(|f| f.tree.bytes() as u64).sum(),
+            refused: self.factors.iter().map(|f| f.tree.refused()).sum(),
+        };
+        (bonuses, metrics)
+    }
+
+    /// Writes every factor's tree as `explore.f{i}.*` tensors.
+    pub fn save(&self, out: &mut TensorWriter) {
+        for (i, f) in self.factors.iter().enumerate() {
+            f.tree.save(&format!("explore.f{i}"), out);
+        }
+    }
+
+    /// Reads every factor's tree back into this model (made from the same config).
+    pub fn load(&mut self, input: &TensorReader<'_>) -> Result<(), CheckpointError> {
+        for (i, f) in self.factors.iter_mut().enumerate() {
+            f.tree.load(&format!("explore.f{i}"), input)?;
+        }
+        Ok(())
+    }
+}
+
+/// `N = (1 - rho') / max(e^PG - 1, 1e-10)` from `ln rho` and `ln rho'`.
+pub fn pseudocount(log_before: f64, log_after: f64) -> f64 {
+    let gain = log_after - log_before;
+    -log_after.exp_m1() / gain.exp_m1().max(1e-10)
+}
+
+/// A timestep symbol: 0 for an empty row, else `1 + obs (A + 1) + action` (`A` the actions a
+/// row can name, `action = A` for none).
+fn row_symbol(row: &Row, row_actions: usize) -> u32 {
+    if row.filled {
+        1 + row.obs * (row_actions as u32 + 1) + row.action
+    } else {
+        0
+    }
+}
+
+/// A factor's tree depth and alphabet.
+fn shape(target: Target, layout: &Layout, depth: usize, n_actions: usize) -> (usize, u32) {
+    let has_action = usize::from(layout.row_actions > 0);
+    match target {
+        Target::Row(_) => (
+            depth,
+            1 + layout.obs_codes() * (layout.row_actions as u32 + 1),
+        ),
+        Target::Position => (0, layout.positions().max(2)),
+        Target::Bit(j) => (has_action + j + depth * (layout.obs_bits() + has_action), 2),
+        Target::Action => (1, n_actions as u32),
+    }
+}
+
+impl Factor {
+    /// Learns every step's part of this factor in order; per step the log-probabilities
+    /// before and after. A factor with several symbols per history (a FAC-CTS bit, one per
+    /// row) learns them one after another, oldest row first, and its before (after) is the
+    /// sum of each symbol's before (after) its own update.
+    fn learn(
+        &mut self,
+        layout: &Layout,
+        depth: usize,
+        steps: &[Rows],
+        positions: &[u32],
+        actions: &[u32],
+    ) -> Vec<(f64, f64)> {
+        let mut context = Vec::with_capacity(self.tree.depth());
+        let empty = Row {
+            filled: false,
+            obs: 0,
+            action: layout.row_actions as u32,
+        };
+        let row = |rows: &Rows, r: usize| rows.get(r).copied().unwrap_or(empty);
+        steps
+            .iter()
+            .enumerate()
+            .map(|(i, rows)| match self.target {
+                Target::Position => {
+                    let g = self.tree.update(&[], positions[i]);
+                    (g.before, g.after)
+                }
+                Target::Row(r) => {
+                    context.clear();
+                    context.extend(
+                        (1..=depth).map(|d| row_symbol(&row(rows, r + d), layout.row_actions)),
+                    );
+                    let g = self
+                        .tree
+                        .update(&context, row_symbol(&row(rows, r), layout.row_actions));
+                    (g.before, g.after)
+                }
+                Target::Action => {
+                    let newest = row_symbol(&row(rows, 0), layout.row_actions);
+                    let g = self.tree.update(&[newest], actions[i]);
+                    (g.before, g.after)
+                }
+                Target::Bit(j) => {
+                    let (mut before, mut after) = (0.0, 0.0);
+                    for r in (0..layout.rows).rev() {
+                        let here = row(rows, r);
+                        if !here.filled {
+                            continue;
+                        }
+                        context.clear();
+                        if layout.row_actions > 0 {
+                            context.push(here.action);
+                        }
+                        context.extend((0..j).rev().map(|b| layout.bit(here.obs, b)));
+                        for d in 1..=depth {
+                            let older = row(rows, r + d);
+                            context.extend((0..layout.obs_bits()).rev().map(|b| {
+                                if older.filled {
+                                    layout.bit(older.obs, b)
+                                } else {
+                                    2
+                                }
+                            }));
+                            if layout.row_actions > 0 {
+                                context.push(older.action);
+                            }
+                        }
+                        let g = self.tree.update(&context, layout.bit(here.obs, j));
+                        before += g.before;
+                        after += g.after;
+                    }
+                    (before, after)
+                }
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests;

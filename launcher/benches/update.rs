@@ -5,6 +5,8 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use launcher::config::{Overrides, RunConfig, compose};
 use launcher::run::InProcessRun;
 use learner::Algo;
+use learner::batch::IterationBatch;
+use learner::exploration::{Exploration, ExplorationConfig, ModelKind};
 
 fn config(name: &str, algo: Algo, sets: &[&str]) -> RunConfig {
     compose(&Overrides {
@@ -104,5 +106,45 @@ fn updates(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, updates);
+/// The exploration models' cost per iteration (docs/performance.md): one batch's bonuses
+/// from a model that has learnt 10 batches before, beside the COPS-CG update of that batch.
+fn exploration(c: &mut Criterion) {
+    for env in ["fvrs-5-7-noise", "fvrs-7-8-noise"] {
+        let plain = config(env, Algo::CopsCg, &[]);
+        bench_update(c, &format!("cops-cg/{env}"), &plain);
+        let mut run = InProcessRun::start(&plain, 2).unwrap();
+        let batches: Vec<IterationBatch> = (0..11)
+            .map(|_| {
+                let slots = run.collect().unwrap();
+                let views: Vec<_> = slots.iter().map(|b| b.view()).collect();
+                IterationBatch::assemble(&views, None)
+            })
+            .collect();
+        let spec = run.learner().spec().clone();
+        run.finish().unwrap();
+        let mut group = c.benchmark_group("exploration");
+        group.sample_size(10);
+        for model in [ModelKind::CtsTimestep, ModelKind::FacCts] {
+            let settings = ExplorationConfig {
+                model,
+                ..ExplorationConfig::default()
+            };
+            let mut warm = Exploration::new(&settings, &spec).unwrap().unwrap();
+            for b in &batches[..10] {
+                warm.bonuses(&b.inputs, &b.actions, spec.input_dim);
+            }
+            let last = &batches[10];
+            group.bench_function(format!("{model:?}/{env}"), |b| {
+                b.iter_batched(
+                    || warm.clone(),
+                    |mut m| m.bonuses(&last.inputs, &last.actions, spec.input_dim),
+                    criterion::BatchSize::LargeInput,
+                )
+            });
+        }
+        group.finish();
+    }
+}
+
+criterion_group!(benches, updates, exploration);
 criterion_main!(benches);

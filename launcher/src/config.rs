@@ -9,6 +9,7 @@ use std::path::Path;
 
 use actor::EnvConfig;
 pub use learner::config::{ActorsConfig, CheckpointConfig, RunSection};
+use learner::exploration::{Exploration, ExplorationConfig};
 use learner::{Algo, AlgorithmConfig, SamplingConfig};
 use protocol::NetworkConfig;
 use serde::{Deserialize, Serialize};
@@ -30,6 +31,9 @@ pub struct RunConfig {
     pub checkpoint: CheckpointConfig,
     #[serde(default)]
     pub actors: ActorsConfig,
+    /// Absent (and not written) when the run has no exploration model.
+    #[serde(default, skip_serializing_if = "ExplorationConfig::is_none")]
+    pub exploration: ExplorationConfig,
 }
 
 /// The thesis instances' configs, by env id (`configs/*.toml`).
@@ -310,6 +314,7 @@ pub fn compose(o: &Overrides) -> Result<RunConfig, ConfigError> {
         .actors
         .validate()
         .map_err(|e| ConfigError(e.to_string()))?;
+    config.exploration.validate().map_err(ConfigError)?;
     if config.env.id.starts_with("custom:") {
         // The launcher cannot build this env; the learner adopts the spec its actors announce.
         if !o.custom_actor {
@@ -324,6 +329,7 @@ pub fn compose(o: &Overrides) -> Result<RunConfig, ConfigError> {
     let spec = actor::Env::spec(&env);
     protocol::Network::new(&config.network, spec.input_dim, spec.n_actions)
         .map_err(|e| ConfigError(e.to_string()))?;
+    Exploration::for_run(&config.exploration, spec, config.algorithm.algo).map_err(ConfigError)?;
     Ok(config)
 }
 

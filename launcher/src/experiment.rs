@@ -39,7 +39,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 26] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 30] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -59,6 +59,22 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 26] = [
     (
         "figure-3.7",
         include_str!("../../configs/experiments/figure-3.7.toml"),
+    ),
+    (
+        "table-4.1",
+        include_str!("../../configs/experiments/table-4.1.toml"),
+    ),
+    (
+        "table-4.2",
+        include_str!("../../configs/experiments/table-4.2.toml"),
+    ),
+    (
+        "figure-4.4",
+        include_str!("../../configs/experiments/figure-4.4.toml"),
+    ),
+    (
+        "explore-c",
+        include_str!("../../configs/experiments/explore-c.toml"),
     ),
     (
         "grid-search",

@@ -86,7 +86,8 @@ impl InProcessRun {
             config.algorithm.clone(),
             config.sampling.clone(),
             config.run.seed,
-        )?;
+        )?
+        .with_exploration(&config.exploration)?;
         let transport = InProcessLearner::new();
         let actors = (0..actor_threads.max(1) as u32)
             .map(|id| {

@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
-use learner::metrics::DETERMINISTIC_COLUMNS;
+use learner::metrics::{DETERMINISTIC_COLUMNS, EXPLORATION_COLUMNS};
 
 use crate::config::{ConfigError, RunConfig};
 use crate::run::train_in_process_until;
@@ -71,12 +71,13 @@ pub(crate) fn metrics_text(dir: &Path) -> Result<String, ConfigError> {
 }
 
 /// The deterministic columns of a metrics text: (names, rows of values), in the order of
-/// [`DETERMINISTIC_COLUMNS`], for the columns the header holds.
+/// [`DETERMINISTIC_COLUMNS`] and [`EXPLORATION_COLUMNS`], for the columns the header holds.
 fn deterministic(text: &str) -> (Vec<String>, Vec<Vec<String>>) {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
     let picked: Vec<(usize, &str)> = DETERMINISTIC_COLUMNS
         .iter()
+        .chain(&EXPLORATION_COLUMNS)
         .filter_map(|c| header.iter().position(|h| h == c).map(|i| (i, *c)))
         .collect();
     let rows = lines

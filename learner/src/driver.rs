@@ -10,6 +10,7 @@ use crate::batch::{IterationBatch, center};
 use crate::checkpoint::{CheckpointError, TensorReader, TensorWriter};
 use crate::config::{Algo, AlgorithmConfig, DiscountFrom, SamplingConfig};
 use crate::es::Strategy;
+use crate::exploration::{Exploration, ExplorationConfig, SavedModel};
 use crate::metrics::TrainMetrics;
 use crate::natural::entropy;
 use crate::update::UpdateInput;
@@ -28,6 +29,8 @@ pub enum LearnerError {
     Network(#[from] protocol::network::NetworkError),
     #[error(transparent)]
     Config(#[from] crate::config::BadValue),
+    #[error("{0}")]
+    Exploration(String),
 }
 
 /// Everything the learner carries from one iteration to the next.
@@ -48,6 +51,10 @@ pub struct Learner {
     baseline: Baseline,
     non_finite_updates: u64,
     algo: AlgoState,
+    /// The density model of the exploration bonus, if the config names one.
+    exploration: Option<Exploration>,
+    /// Seconds the exploration model took in the last iteration (a diagnostic).
+    explore_seconds: f64,
     /// The evolution strategies' current generation (its iteration, and the candidates on
     /// the f32 grid): what the weights message of that iteration carries.
     generation: Option<(u64, Vec<f64>)>,
@@ -184,6 +191,7 @@ pub struct LearnerState {
     pub baseline: Baseline,
     pub non_finite_updates: u64,
     pub algo: AlgoState,
+    pub exploration: Option<SavedModel>,
 }
 
 /// Rounds to the f32 grid the weights message carries.
@@ -222,10 +230,28 @@ impl Learner {
             baseline,
             non_finite_updates: 0,
             algo,
+            exploration: None,
+            explore_seconds: 0.0,
             generation: None,
             config,
             network,
         })
+    }
+
+    /// Adds the exploration bonus `config` names (none for `model = "none"`).
+    pub fn with_exploration(mut self, config: &ExplorationConfig) -> Result<Self, LearnerError> {
+        self.exploration = Exploration::for_run(config, &self.spec, self.config.algo)
+            .map_err(LearnerError::Exploration)?;
+        Ok(self)
+    }
+
+    pub fn exploration(&self) -> Option<&Exploration> {
+        self.exploration.as_ref()
+    }
+
+    /// Seconds the exploration model took in the last iteration.
+    pub fn explore_seconds(&self) -> f64 {
+        self.explore_seconds
     }
 
     /// The state a checkpoint saves.
@@ -238,6 +264,7 @@ impl Learner {
             baseline: self.baseline.clone(),
             non_finite_updates: self.non_finite_updates,
             algo: self.algo.clone(),
+            exploration: self.exploration.as_ref().map(Exploration::state),
         }
     }
 
@@ -269,6 +296,19 @@ impl Learner {
         }
         if !self.algo.fits(&state.algo, n) {
             return Err("its algorithm's state does not match the config's".into());
+        }
+        match (&mut self.exploration, state.exploration) {
+            (None, None) => {}
+            (Some(model), Some(saved)) => model.restore(saved)?,
+            (None, Some(saved)) => {
+                return Err(format!(
+                    "it has an exploration model ({}), the config names none",
+                    saved.config.describe()
+                ));
+            }
+            (Some(_), None) => {
+                return Err("it has no exploration model, the config names one".into());
+            }
         }
         self.params = state.params;
         self.iteration = state.iteration;
@@ -480,6 +520,16 @@ impl Learner {
                 *r += self.config.entcoeff * h;
             }
         }
+        let exploration = self.exploration.as_mut().map(|model| {
+            let started = std::time::Instant::now();
+            let (bonuses, metrics) =
+                model.bonuses(&batch.inputs, &batch.actions, self.spec.input_dim);
+            for (r, b) in rewards.iter_mut().zip(&bonuses) {
+                *r += b;
+            }
+            self.explore_seconds = started.elapsed().as_secs_f64();
+            metrics
+        });
         let returns = match self.config.discount_from.unwrap_or_default() {
             DiscountFrom::Step => batch.discounted_returns(&rewards, self.spec.discount),
             DiscountFrom::Start => {
@@ -577,6 +627,7 @@ impl Learner {
             eta_floored: outcome.eta_floored,
             cg_residual: outcome.cg_residual,
             non_finite_updates: self.non_finite_updates,
+            exploration,
         }
     }
 
@@ -647,6 +698,7 @@ impl Learner {
             eta_floored: false,
             cg_residual: f64::NAN,
             non_finite_updates: self.non_finite_updates,
+            exploration: None,
         }
     }
 }

@@ -18,6 +18,7 @@ use clap::Parser;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use learner::config::{ActorsConfig, CheckpointConfig, RunSection};
+use learner::exploration::ExplorationConfig;
 use learner::metrics::ProgressLine;
 use learner::service::{ServiceError, WorkQueue};
 use learner::session::{Session, SessionError, Start};
@@ -171,6 +172,8 @@ struct FileConfig {
     checkpoint: CheckpointConfig,
     #[serde(default)]
     actors: ActorsConfig,
+    #[serde(default)]
+    exploration: ExplorationConfig,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -209,6 +212,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         .actors
         .validate()
         .map_err(|e| UsageError(e.to_string()))?;
+    config.exploration.validate().map_err(UsageError)?;
     let dir = cli
         .run_dir
         .clone()
@@ -282,7 +286,9 @@ fn serve(
         config.algorithm.clone(),
         config.sampling.clone(),
         config.run.seed,
-    )?;
+    )?
+    .with_exploration(&config.exploration)
+    .map_err(|e| UsageError(e.to_string()))?;
     let hash = spec_hash(&spec, learner.network());
     transport.publish_description(
         &RunDescription {

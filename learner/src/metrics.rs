@@ -8,6 +8,8 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
+pub use crate::exploration::ExplorationMetrics;
+
 /// The deterministic part of a row.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TrainMetrics {
@@ -29,6 +31,8 @@ pub struct TrainMetrics {
     pub cg_residual: f64,
     /// Updates rejected so far because something in them was not finite.
     pub non_finite_updates: u64,
+    /// The exploration model's figures, when the run has one ([`EXPLORATION_COLUMNS`]).
+    pub exploration: Option<ExplorationMetrics>,
 }
 
 /// The machine-dependent part of a row.
@@ -41,6 +45,8 @@ pub struct Diagnostics {
     pub actor_restarts: u64,
     pub rejected_batches: u64,
     pub slot_retries: u64,
+    /// Seconds the exploration model took, in runs that have one.
+    pub explore_s: Option<f64>,
 }
 
 /// The deterministic columns, in order.
@@ -63,6 +69,18 @@ pub const DETERMINISTIC_COLUMNS: [&str; 17] = [
     "train/cg_residual",
     "train/non_finite_updates",
 ];
+
+/// The deterministic columns a run with an exploration model adds, after the others.
+pub const EXPLORATION_COLUMNS: [&str; 5] = [
+    "explore/bonus_mean",
+    "explore/bonus_max",
+    "explore/nodes",
+    "explore/bytes",
+    "explore/refused",
+];
+
+/// The diagnostic column a run with an exploration model adds, after the others.
+pub const EXPLORATION_TIME_COLUMN: &str = "time/explore_s";
 
 /// The diagnostic columns, in order, after the deterministic ones.
 pub const DIAGNOSTIC_COLUMNS: [&str; 7] = [
@@ -98,6 +116,19 @@ impl TrainMetrics {
             self.non_finite_updates.to_string(),
         ]
     }
+
+    /// The exploration columns' values, if the row has them.
+    pub fn exploration_values(&self) -> Option<Vec<String>> {
+        self.exploration.map(|e| {
+            vec![
+                e.bonus_mean.to_string(),
+                e.bonus_max.to_string(),
+                e.nodes.to_string(),
+                e.bytes.to_string(),
+                e.refused.to_string(),
+            ]
+        })
+    }
 }
 
 impl Diagnostics {
@@ -114,23 +145,33 @@ impl Diagnostics {
     }
 }
 
+/// The columns of a run, in order: the deterministic ones (with the exploration columns
+/// when `exploring`), then the diagnostic ones.
+pub fn header(exploring: bool) -> Vec<&'static str> {
+    let mut columns: Vec<&str> = DETERMINISTIC_COLUMNS.to_vec();
+    if exploring {
+        columns.extend(EXPLORATION_COLUMNS);
+    }
+    columns.extend(DIAGNOSTIC_COLUMNS);
+    if exploring {
+        columns.push(EXPLORATION_TIME_COLUMN);
+    }
+    columns
+}
+
 /// Appends rows to `metrics.csv`, writing the header when the file is new.
 pub struct MetricsWriter {
     out: BufWriter<File>,
 }
 
 impl MetricsWriter {
-    pub fn open(path: &Path) -> std::io::Result<Self> {
+    /// Opens `path` for appending; a new file gets the header of [`header`].
+    pub fn open(path: &Path, exploring: bool) -> std::io::Result<Self> {
         let fresh = !path.exists() || std::fs::metadata(path)?.len() == 0;
         let file = OpenOptions::new().create(true).append(true).open(path)?;
         let mut out = BufWriter::new(file);
         if fresh {
-            let header: Vec<&str> = DETERMINISTIC_COLUMNS
-                .iter()
-                .chain(DIAGNOSTIC_COLUMNS.iter())
-                .copied()
-                .collect();
-            writeln!(out, "{}", header.join(","))?;
+            writeln!(out, "{}", header(exploring).join(","))?;
             out.flush()?;
         }
         Ok(Self { out })
@@ -143,7 +184,9 @@ impl MetricsWriter {
         diagnostics: &Diagnostics,
     ) -> std::io::Result<()> {
         let mut row = train.values();
+        row.extend(train.exploration_values().unwrap_or_default());
         row.extend(diagnostics.values());
+        row.extend(diagnostics.explore_s.map(|s| format!("{s:.4}")));
         writeln!(self.out, "{}", row.join(","))?;
         self.out.flush()
     }

@@ -148,7 +148,8 @@ impl Session {
             }
             truncate_metrics(&metrics_path, learner.iteration())?;
         }
-        let metrics = MetricsWriter::open(&metrics_path).map_err(io(&metrics_path))?;
+        let exploring = learner.exploration().is_some();
+        let metrics = MetricsWriter::open(&metrics_path, exploring).map_err(io(&metrics_path))?;
         Ok((
             Self {
                 learner,
@@ -212,6 +213,10 @@ impl Session {
             actor_restarts: shell.actor_restarts,
             rejected_batches: shell.rejected_batches,
             slot_retries: shell.slot_retries,
+            explore_s: self
+                .learner
+                .exploration()
+                .map(|_| self.learner.explore_seconds()),
         };
         self.metrics
             .write(&row, &diagnostics)

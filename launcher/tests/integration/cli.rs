@@ -114,6 +114,25 @@ fn bad_input_is_a_one_line_error_with_exit_code_2() {
         &launcher(&["--env", "pocman", "--set", "actors.max_rejected=0"]),
         "actors.max_rejected",
     );
+    // Exploration: an option without a model, a bad value, a model an algorithm cannot take.
+    for (sets, needle) in [
+        (vec!["exploration.c=0.1"], "[exploration] c"),
+        (
+            vec!["exploration.model=\"fac-cts\"", "exploration.c=-1"],
+            "[exploration] c",
+        ),
+        (vec!["exploration.model=\"cts\""], "exploration.model"),
+        (
+            vec!["exploration.model=\"fac-cts\"", "algorithm.algo=\"cem\""],
+            "cem",
+        ),
+    ] {
+        let mut args = vec!["--env", "fvrs-5-5-noise"];
+        for set in &sets {
+            args.extend(["--set", set]);
+        }
+        assert_usage_error(&launcher(&args), needle);
+    }
     // --resume takes the run's own config: a flag that would change it is refused.
     assert_usage_error(
         &launcher(&["--resume", "/nonexistent", "--seed", "3"]),
@@ -326,6 +345,47 @@ fn two_actor_processes_train_pocman_and_the_metrics_match_the_single_process_run
         );
     }
     for dir in dirs {
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
+
+#[test]
+fn exploration_over_actor_processes_matches_the_single_process_run() {
+    let runs: Vec<_> = ["0", "1", "3"]
+        .iter()
+        .map(|n| {
+            let dir = tempdir(&format!("explore{n}"));
+            let out = launcher(&[
+                "--actors",
+                n,
+                "--env",
+                "fvrs-5-5-noise",
+                "--iterations",
+                "3",
+                "--seed",
+                "4",
+                "--set",
+                "sampling.steps_per_iteration=2000",
+                "--set",
+                "exploration.model=\"fac-cts\"",
+                "--run-dir",
+                dir.to_str().unwrap(),
+            ]);
+            assert!(
+                out.status.success(),
+                "--actors {n}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            dir
+        })
+        .collect();
+    let single = testkit::deterministic_rows(&runs[0]);
+    assert!(single[0].contains("explore/bonus_mean"), "{}", single[0]);
+    assert_eq!(single.len(), 4);
+    for (n, dir) in ["1", "3"].iter().zip(&runs[1..]) {
+        assert_eq!(single, testkit::deterministic_rows(dir), "--actors {n}");
+    }
+    for dir in runs {
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

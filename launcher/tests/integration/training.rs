@@ -17,7 +17,13 @@ fn config(env: &str, algo: Algo, iterations: u64, seed: u64, sets: &[&str]) -> R
 
 /// The rows as `metrics.csv` writes them (NaN compares equal to itself there).
 fn text(rows: &[TrainMetrics]) -> Vec<Vec<String>> {
-    rows.iter().map(|r| r.values()).collect()
+    rows.iter()
+        .map(|r| {
+            let mut v = r.values();
+            v.extend(r.exploration_values().unwrap_or_default());
+            v
+        })
+        .collect()
 }
 
 fn train(c: &RunConfig, threads: usize) -> Vec<TrainMetrics> {
@@ -363,4 +369,115 @@ fn vpg_learns_fvrs_5_5_full() {
     let last = final_return(&rows);
     // On the penalty of -100 the random policy scores about -19: a relative threshold.
     assert!(last > first + 10.0, "first {first}, last 10 {last}");
+}
+
+#[test]
+fn exploration_bonuses_do_not_depend_on_the_number_of_actors_and_change_the_run() {
+    for (env, algo, sets) in [
+        (
+            "fvrs-5-5-noise",
+            Algo::CopsCg,
+            vec!["exploration.model=\"cts-timestep\""],
+        ),
+        (
+            "pocman",
+            Algo::Trpo,
+            vec![
+                "exploration.model=\"fac-cts\"",
+                "exploration.bonus=\"ucb\"",
+                "sampling.steps_per_iteration=2000",
+            ],
+        ),
+        (
+            "rocksample-5-5",
+            Algo::Vpg,
+            vec![
+                "exploration.model=\"fac-cts\"",
+                "exploration.node_budget=3000",
+            ],
+        ),
+    ] {
+        let c = config(env, algo, 4, 7, &sets);
+        let rows = train(&c, 1);
+        assert_eq!(text(&rows), text(&train(&c, 3)), "{env}");
+        let e = rows
+            .last()
+            .unwrap()
+            .exploration
+            .expect("exploration metrics");
+        assert!(
+            e.bonus_mean > 0.0 && e.bonus_max >= e.bonus_mean && e.nodes > 1,
+            "{env}: {e:?}"
+        );
+        // The bonus enters the returns, so the first update differs; the rollout of the
+        // first iteration, sampled before any update, is the same.
+        let plain: Vec<&str> = sets
+            .iter()
+            .copied()
+            .filter(|s| !s.starts_with("exploration."))
+            .collect();
+        let plain = train(&config(env, algo, 4, 7, &plain), 2);
+        assert_eq!(plain[0].return_mean, rows[0].return_mean, "{env}");
+        assert_ne!(
+            text(&plain[..1])[0][..17],
+            text(&rows[..1])[0][..17],
+            "{env}"
+        );
+    }
+    // A budget that binds says so.
+    let c = config(
+        "rocksample-5-5",
+        Algo::Vpg,
+        2,
+        7,
+        &[
+            "exploration.model=\"fac-cts\"",
+            "exploration.node_budget=30",
+        ],
+    );
+    let e = train(&c, 2).last().unwrap().exploration.unwrap();
+    assert!(e.nodes <= 30 && e.refused > 0, "{e:?}");
+}
+
+#[test]
+fn a_run_with_an_exploration_model_resumes_bit_identically() {
+    let never = std::sync::atomic::AtomicBool::new(false);
+    for model in ["cts-timestep", "fac-cts"] {
+        let model_key = format!("exploration.model=\"{model}\"");
+        let c = config(
+            "fvrs-5-5-noise",
+            Algo::CopsCg,
+            6,
+            3,
+            &[
+                &model_key,
+                "sampling.steps_per_iteration=1500",
+                "checkpoint.every_iterations=3",
+            ],
+        );
+        let whole = train(&c, 2);
+        let dir = tempdir();
+        train_in_process(&c, &dir, 2, |_, _| {}).unwrap();
+        for ext in ["safetensors", "state.toml"] {
+            std::fs::remove_file(dir.join("checkpoints").join(format!("iter-000006.{ext}")))
+                .unwrap();
+        }
+        let resumed =
+            launcher::run::train_in_process_until(&c, &dir, 1, true, &never, |_, _| {}).unwrap();
+        assert_eq!(text(&whole[3..]), text(&resumed), "{model}");
+        // A checkpoint of one model does not resume a run of the other, or of none.
+        for other in ["exploration.model=\"none\"", "exploration.depth=2"] {
+            let mut sets = vec![other, "sampling.steps_per_iteration=1500"];
+            if other.contains("depth") {
+                sets.push(&model_key);
+            }
+            let changed = config("fvrs-5-5-noise", Algo::CopsCg, 6, 3, &sets);
+            let e =
+                launcher::run::train_in_process_until(&changed, &dir, 1, true, &never, |_, _| {})
+                    .unwrap_err()
+                    .to_string();
+            assert!(e.contains("exploration"), "{model} {other}: {e}");
+        }
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 }

@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use crate::baseline::Baseline;
 use crate::config::Algo;
 use crate::driver::{AlgoCounters, AlgoState, Learner, LearnerState};
+use crate::exploration::SavedModel;
 
 mod policy;
 mod tensors;
@@ -157,6 +158,9 @@ impl CheckpointDir {
         debug_assert_eq!(n, learner.network().n_params());
         let baseline_kind = state.baseline.save(&mut out);
         let counters = state.algo.save(&mut out);
+        if let Some(model) = &state.exploration {
+            model.save(&mut out);
+        }
         let sidecar = Sidecar {
             iteration: state.iteration,
             policy_version: state.policy_version,
@@ -195,6 +199,10 @@ impl CheckpointDir {
                 format!("{:?}", learner.network().config()),
             ),
         ]);
+        let mut metadata = metadata;
+        if let Some(model) = &state.exploration {
+            metadata.insert("exploration".into(), model.metadata());
+        }
         let bytes =
             safetensors::serialize(views, Some(metadata)).map_err(|e| err(&tensors_path, e))?;
         write_atomically(&tensors_path, &bytes).map_err(|e| err(&tensors_path, e))?;
@@ -304,6 +312,10 @@ impl CheckpointDir {
             es: sidecar.es,
         };
         let algo = AlgoState::load(algo, counters, &input, params.len())?;
+        let exploration = meta
+            .get("exploration")
+            .map(|config| SavedModel::load(config, &input))
+            .transpose()?;
         Ok(Checkpoint {
             path: tensors_path,
             learner: LearnerState {
@@ -314,6 +326,7 @@ impl CheckpointDir {
                 baseline,
                 non_finite_updates: sidecar.non_finite_updates,
                 algo,
+                exploration,
             },
             shell: sidecar.shell,
             seed: sidecar.seed,

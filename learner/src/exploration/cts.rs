@@ -1,5 +1,5 @@
 //! Context tree switching (Veness, Ng, Hutter & Bowling 2012) over a multi-symbol alphabet:
-//! the density model behind the pseudocounts (`docs/algorithms.md` Section 9.1).
+//! the density model behind the pseudocounts (`docs/algorithms.md` Section 6.1).
 //!
 //! A tree of depth `D` predicts a symbol from a context of `D` symbols; `context[0]` picks
 //! the root's child, `context[1]` that child's, and so on, so the most informative symbol
@@ -21,7 +21,7 @@
 //! the node's whole history, which is why implementations keep their logs; normalised ones
 //! stay in [1/(t+1) min(rho, z) / max(rho, z), 1] and cannot underflow, so the node
 //! arithmetic needs no `exp` or `ln` (ten fewer per node and update: the difference between
-//! meeting the speed target and missing it, `docs/performance.md` Section 6). What can
+//! meeting the speed target and missing it, `docs/performance.md`). What can
 //! underflow, a history's probability, a product over many symbols, is summed in logs by
 //! the caller. A test checks the recursion against a literal log-space implementation.
 //!
@@ -54,11 +54,103 @@ impl Prior {
     }
 }
 
+/// Where `key` is in `pairs` (sorted by their first), or where it would go: a scan for the
+/// few pairs most nodes hold (branches a CPU predicts), a binary search beyond.
+fn find(pairs: &[(u32, u32)], key: u32) -> Result<usize, usize> {
+    if pairs.len() <= 8 {
+        match pairs.iter().position(|&(s, _)| s >= key) {
+            Some(i) if pairs[i].0 == key => Ok(i),
+            Some(i) => Err(i),
+            None => Err(pairs.len()),
+        }
+    } else {
+        pairs.binary_search_by_key(&key, |&(s, _)| s)
+    }
+}
+
+/// Alphabets up to this size keep their counts in the node, indexed by symbol.
+const DENSE: usize = 4;
+
+/// A node's counts: by symbol for a small alphabet (FAC-CTS' bits, where a search would
+/// cost more than the arithmetic), else `(symbol, count)` pairs sorted by symbol, only for
+/// the symbols seen there.
+#[derive(Clone, Debug, PartialEq)]
+enum Counts {
+    Dense([u32; DENSE]),
+    Sparse(Vec<(u32, u32)>),
+}
+
+impl Counts {
+    fn new(alphabet: u32) -> Self {
+        if alphabet as usize <= DENSE {
+            Counts::Dense([0; DENSE])
+        } else {
+            Counts::Sparse(Vec::new())
+        }
+    }
+
+    fn get(&self, x: u32) -> u32 {
+        match self {
+            Counts::Dense(c) => c[x as usize],
+            Counts::Sparse(p) => find(p, x).map_or(0, |i| p[i].1),
+        }
+    }
+
+    /// Adds one to `x`'s count; returns the count before.
+    fn bump(&mut self, x: u32) -> u32 {
+        match self {
+            Counts::Dense(c) => {
+                c[x as usize] += 1;
+                c[x as usize] - 1
+            }
+            Counts::Sparse(p) => match find(p, x) {
+                Ok(i) => {
+                    p[i].1 += 1;
+                    p[i].1 - 1
+                }
+                Err(i) => {
+                    p.insert(i, (x, 1));
+                    0
+                }
+            },
+        }
+    }
+
+    /// The nonzero counts as `(symbol, count)`, by symbol.
+    fn pairs(&self) -> Vec<(u32, u32)> {
+        match self {
+            Counts::Dense(c) => (0..DENSE as u32)
+                .filter(|&x| c[x as usize] > 0)
+                .map(|x| (x, c[x as usize]))
+                .collect(),
+            Counts::Sparse(p) => p.clone(),
+        }
+    }
+
+    fn from_pairs(alphabet: u32, pairs: Vec<(u32, u32)>) -> Self {
+        match Self::new(alphabet) {
+            Counts::Dense(mut c) => {
+                for (x, n) in pairs {
+                    c[x as usize] = n;
+                }
+                Counts::Dense(c)
+            }
+            Counts::Sparse(_) => Counts::Sparse(pairs),
+        }
+    }
+
+    fn heap_bytes(&self) -> usize {
+        match self {
+            Counts::Dense(_) => 0,
+            Counts::Sparse(p) => p.len() * std::mem::size_of::<(u32, u32)>(),
+        }
+    }
+}
+
 /// One node: its estimator's counts and its normalised switching weights.
 #[derive(Clone, Debug, PartialEq)]
 struct Node {
-    /// `(symbol, count)`, sorted by symbol; symbols never seen here are absent.
-    counts: Vec<(u32, u32)>,
+    counts: Counts,
     total: u32,
     /// The normalised switching weights: `stay + split = 1`.
     stay: f64,
@@ -68,9 +160,9 @@ struct Node {
 }
 
 impl Node {
-    fn new() -> Self {
+    fn new(alphabet: u32) -> Self {
         Self {
-            counts: Vec::new(),
+            counts: Counts::new(alphabet),
             total: 0,
             stay: 0.5,
             split: 0.5,
@@ -78,28 +170,21 @@ impl Node {
         }
     }
 
-    fn count(&self, x: u32) -> u32 {
-        self.counts
-            .binary_search_by_key(&x, |&(s, _)| s)
-            .map_or(0, |i| self.counts[i].1)
-    }
-
     /// `rho(x)` of this node's estimator.
     fn estimate(&self, x: u32, a: f64, ka: f64) -> f64 {
-        (f64::from(self.count(x)) + a) / (f64::from(self.total) + ka)
+        (f64::from(self.counts.get(x)) + a) / (f64::from(self.total) + ka)
     }
 
-    fn observe(&mut self, x: u32) {
-        match self.counts.binary_search_by_key(&x, |&(s, _)| s) {
-            Ok(i) => self.counts[i].1 += 1,
-            Err(i) => self.counts.insert(i, (x, 1)),
-        }
+    /// Counts `x`; returns `rho(x)` before and after.
+    fn observe(&mut self, x: u32, a: f64, ka: f64) -> (f64, f64) {
+        let n = f64::from(self.total) + ka;
+        let before = f64::from(self.counts.bump(x));
         self.total += 1;
+        ((before + a) / n, (before + 1.0 + a) / (n + 1.0))
     }
 
     fn child(&self, symbol: u32) -> Option<u32> {
-        self.children
-            .binary_search_by_key(&symbol, |&(s, _)| s)
+        find(&self.children, symbol)
             .ok()
             .map(|i| self.children[i].1)
     }
@@ -122,7 +207,8 @@ pub struct Cts {
     path: Vec<u32>,
 }
 
-/// An update's two log-probabilities of the symbol: before and right after learning it.
+/// An update's two probabilities of the symbol: before and right after learning it (not
+/// logs: a caller with many symbols multiplies first and takes one log).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Recoding {
     pub before: f64,
@@ -138,7 +224,7 @@ impl Cts {
             depth,
             alphabet,
             prior,
-            nodes: vec![Node::new()],
+            nodes: vec![Node::new(alphabet)],
             time: 0,
             budget: budget.max(1),
             refused: 0,
@@ -148,6 +234,10 @@ impl Cts {
 
     pub fn depth(&self) -> usize {
         self.depth
+    }
+
+    pub fn prior(&self) -> Prior {
+        self.prior
     }
 
     pub fn alphabet(&self) -> u32 {
@@ -163,15 +253,16 @@ impl Cts {
         self.refused
     }
 
-    /// The heap bytes the tree holds (nodes, counts and children, at their capacities).
+    /// The bytes the tree's nodes, counts and children take (by their lengths, not the
+    /// capacities their vectors grew to, so that the figure is the same for a resumed run).
     pub fn bytes(&self) -> usize {
         let node = std::mem::size_of::<Node>();
         let pair = std::mem::size_of::<(u32, u32)>();
-        self.nodes.capacity() * node
+        self.nodes.len() * node
             + self
                 .nodes
                 .iter()
-                .map(|n| (n.counts.capacity() + n.children.capacity()) * pair)
+                .map(|n| n.counts.heap_bytes() + n.children.len() * pair)
                 .sum::<usize>()
     }
 
@@ -209,7 +300,7 @@ impl Cts {
         below.expect("the root is on every path").ln()
     }
 
-    /// Learns `x` after `context` and returns its log-probability before and after.
+    /// Learns `x` after `context` and returns its probability before and after.
     pub fn update(&mut self, context: &[u32], x: u32) -> Recoding {
         debug_assert!(context.len() >= self.depth && x < self.alphabet);
         self.time += 1;
@@ -226,12 +317,9 @@ impl Cts {
                 Some(c) => c,
                 None if self.nodes.len() < self.budget => {
                     let c = self.nodes.len() as u32;
-                    self.nodes.push(Node::new());
+                    self.nodes.push(Node::new(self.alphabet));
                     let parent = &mut self.nodes[node as usize];
-                    let i = parent
-                        .children
-                        .binary_search_by_key(&symbol, |&(s, _)| s)
-                        .unwrap_err();
+                    let i = find(&parent.children, symbol).unwrap_err();
                     parent.children.insert(i, (symbol, c));
                     c
                 }
@@ -247,15 +335,14 @@ impl Cts {
         let (mut below_before, mut below_after) = (fresh, fresh);
         for &n in path.iter().rev() {
             let node = &mut self.nodes[n as usize];
-            let est_before = node.estimate(x, a, ka);
-            node.observe(x);
-            let est_after = node.estimate(x, a, ka);
+            let (est_before, est_after) = node.observe(x, a, ka);
             let (before, after) = match (below_before, below_after) {
                 (Some(z_before), Some(z_after)) => {
                     let (stay, split) = (node.stay * est_before, node.split * z_before);
                     let mixture = stay + split;
-                    node.stay = (keep * stay + switch * split) / mixture;
-                    node.split = (keep * split + switch * stay) / mixture;
+                    let scale = 1.0 / mixture;
+                    node.stay = (keep * stay + switch * split) * scale;
+                    node.split = (keep * split + switch * stay) * scale;
                     (mixture, node.stay * est_after + node.split * z_after)
                 }
                 // A leaf at full depth only estimates.
@@ -266,53 +353,77 @@ impl Cts {
         }
         self.path = path;
         Recoding {
-            before: below_before.expect("the root is on every path").ln(),
-            after: below_after.expect("the root is on every path").ln(),
+            before: below_before.expect("the root is on every path"),
+            after: below_after.expect("the root is on every path"),
         }
     }
 
-    /// Writes the tree as tensors named `{name}.*`: per node its weights (`f64`, stay and split), count
-    /// total, counts and children (flat `u32` pairs with per-node offsets).
+    /// Writes the tree as tensors named `{name}.*`: its shape (depth, alphabet, prior,
+    /// budget), per node its weights (`f64`, stay and split), count total and the lengths of
+    /// its counts and children, those as flat `u32` pairs, and its clock.
     pub fn save(&self, name: &str, out: &mut TensorWriter) {
         let mut weights = Vec::with_capacity(2 * self.nodes.len());
-        let mut offsets = Vec::with_capacity(2 * self.nodes.len() + 3);
+        let mut sizes = Vec::with_capacity(3 * self.nodes.len());
         let (mut counts, mut children) = (Vec::new(), Vec::new());
         for n in &self.nodes {
             weights.extend([n.stay, n.split]);
-            offsets.extend([n.total, n.counts.len() as u32, n.children.len() as u32]);
-            counts.extend(n.counts.iter().flat_map(|&(s, c)| [s, c]));
+            let pairs = n.counts.pairs();
+            sizes.extend([n.total, pairs.len() as u32, n.children.len() as u32]);
+            counts.extend(pairs.iter().flat_map(|&(s, c)| [s, c]));
             children.extend(n.children.iter().flat_map(|&(s, c)| [s, c]));
         }
+        let halves = |v: u64| [v as u32, (v >> 32) as u32];
+        let mut shape = vec![
+            self.depth as u32,
+            self.alphabet,
+            u32::from(self.prior == Prior::Kt),
+        ];
+        shape.extend(halves(self.budget as u64));
+        out.u32_vector(&format!("{name}.shape"), &shape);
         out.vector(&format!("{name}.weights"), &weights);
-        out.u32_vector(&format!("{name}.sizes"), &offsets);
+        out.u32_vector(&format!("{name}.sizes"), &sizes);
         out.u32_vector(&format!("{name}.counts"), &counts);
         out.u32_vector(&format!("{name}.children"), &children);
-        out.u32_vector(
-            &format!("{name}.clock"),
-            &[
-                self.time as u32,
-                (self.time >> 32) as u32,
-                self.refused as u32,
-                (self.refused >> 32) as u32,
-            ],
-        );
+        let mut clock = halves(self.time).to_vec();
+        clock.extend(halves(self.refused));
+        out.u32_vector(&format!("{name}.clock"), &clock);
     }
 
-    /// Reads back a tree [`Cts::save`] wrote, into one made with the same settings; refuses
-    /// tensors that do not form a tree of its depth and alphabet.
-    pub fn load(&mut self, name: &str, input: &TensorReader<'_>) -> Result<(), CheckpointError> {
+    /// Whether `name`'s tensors are in the checkpoint.
+    pub fn saved(name: &str, input: &TensorReader<'_>) -> bool {
+        input.required_u32(&format!("{name}.shape")).is_ok()
+    }
+
+    /// Reads back a tree [`Cts::save`] wrote; refuses tensors that do not form a tree.
+    pub fn load(name: &str, input: &TensorReader<'_>) -> Result<Self, CheckpointError> {
         let bad = |why: &str| input.error(format!("{name}: {why}"));
+        let shape = input.required_u32(&format!("{name}.shape"))?;
         let weights = input.required(&format!("{name}.weights"))?;
         let sizes = input.required_u32(&format!("{name}.sizes"))?;
         let counts = input.required_u32(&format!("{name}.counts"))?;
         let children = input.required_u32(&format!("{name}.children"))?;
         let clock = input.required_u32(&format!("{name}.clock"))?;
+        let long = |v: &[u32]| u64::from(v[0]) | (u64::from(v[1]) << 32);
+        if shape.len() != 5 || shape[1] < 2 || shape[2] > 1 || clock.len() != 4 {
+            return Err(bad("its shape or clock is malformed"));
+        }
+        let prior = if shape[2] == 1 {
+            Prior::Kt
+        } else {
+            Prior::Perks
+        };
+        let mut tree = Self::new(
+            shape[0] as usize,
+            shape[1],
+            prior,
+            long(&shape[3..]) as usize,
+        );
         let n = weights.len() / 2;
-        if n == 0 || weights.len() != 2 * n || sizes.len() != 3 * n || clock.len() != 4 {
+        if n == 0 || weights.len() != 2 * n || sizes.len() != 3 * n {
             return Err(bad("tensor sizes do not agree"));
         }
-        if n > self.budget {
-            return Err(bad("more nodes than the node budget allows"));
+        if n > tree.budget {
+            return Err(bad("more nodes than its node budget allows"));
         }
         let (mut c, mut h) = (counts.chunks_exact(2), children.chunks_exact(2));
         let mut nodes = Vec::with_capacity(n);
@@ -321,22 +432,18 @@ impl Cts {
             .zip(sizes.chunks_exact(3))
             .enumerate()
         {
-            let node_counts: Vec<(u32, u32)> = c
-                .by_ref()
-                .take(s[1] as usize)
-                .map(|p| (p[0], p[1]))
-                .collect();
-            let node_children: Vec<(u32, u32)> = h
-                .by_ref()
-                .take(s[2] as usize)
-                .map(|p| (p[0], p[1]))
-                .collect();
+            let pairs = |it: &mut std::slice::ChunksExact<'_, u32>, k: u32| -> Vec<(u32, u32)> {
+                it.take(k as usize).map(|p| (p[0], p[1])).collect()
+            };
+            let node_counts = pairs(&mut c, s[1]);
+            let node_children = pairs(&mut h, s[2]);
             let sorted = |v: &[(u32, u32)]| v.windows(2).all(|p| p[0].0 < p[1].0);
             if node_counts.len() != s[1] as usize
                 || node_children.len() != s[2] as usize
                 || !sorted(&node_counts)
                 || !sorted(&node_children)
-                || node_counts.iter().any(|&(x, _)| x >= self.alphabet)
+                || node_counts.iter().any(|&(x, _)| x >= tree.alphabet)
+                || node_counts.iter().any(|&(_, k)| k == 0)
                 || node_counts.iter().map(|&(_, k)| u64::from(k)).sum::<u64>() != u64::from(s[0])
                 || node_children
                     .iter()
@@ -347,7 +454,7 @@ impl Cts {
                 return Err(bad(&format!("node {i} is malformed")));
             }
             nodes.push(Node {
-                counts: node_counts,
+                counts: Counts::from_pairs(tree.alphabet, node_counts),
                 total: s[0],
                 stay: w[0],
                 split: w[1],
@@ -357,9 +464,15 @@ impl Cts {
         if c.next().is_some() || h.next().is_some() {
             return Err(bad("tensor sizes do not agree"));
         }
-        self.nodes = nodes;
-        self.time = u64::from(clock[0]) | (u64::from(clock[1]) << 32);
-        self.refused = u64::from(clock[2]) | (u64::from(clock[3]) << 32);
-        Ok(())
+        tree.nodes = nodes;
+        tree.time = long(&clock[..2]);
+        tree.refused = long(&clock[2..]);
+        Ok(tree)
+    }
+
+    /// Whether `other` is a tree of the same depth, alphabet, prior and budget.
+    pub fn same_shape(&self, other: &Self) -> bool {
+        (self.depth, self.alphabet, self.prior, self.budget)
+            == (other.depth, other.alphabet, other.prior, other.budget)
     }
 }

@@ -1,5 +1,5 @@
 //! What the density models see of a history: the policy input of a step, read back into
-//! its rows (`docs/algorithms.md` Section 9.2; the encodings are `docs/environments.md`
+//! its rows (`docs/algorithms.md` Section 6.2; the encodings are `docs/environments.md`
 //! Sections 1.3, 2.1, 3.9 and 4.1).
 //!
 //! Each history row becomes an observation code and, where the input holds it, the action

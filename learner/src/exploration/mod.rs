@@ -1,6 +1,6 @@
 //! Pseudocount exploration (thesis Chapter 4; Bellemare et al. 2016): a density model over
 //! the histories the policy sees, and the reward bonus its pseudocounts give
-//! (`docs/algorithms.md` Section 9).
+//! (`docs/algorithms.md` Section 6).
 //!
 //! * [`cts`]: one context tree switching model.
 //! * [`history`]: a policy input read back into its rows' observations and actions.
@@ -34,7 +34,8 @@ pub enum ModelKind {
     /// rows before it (thesis 4.3, Figure 4.2).
     CtsTimestep,
     /// One binary CTS per observation bit, over every row, conditioned on the row's action,
-    /// its earlier bits and the rows before it (thesis 4.3, Figure 4.3, after FAC-CTW).
+    /// the same bit of the rows before it and the row's earlier bits (thesis 4.3, Figure
+    /// 4.3, after FAC-CTW).
     FacCts,
 }
 
@@ -77,9 +78,6 @@ pub struct ExplorationConfig {
 pub const DEFAULT_C: f64 = 0.01;
 pub const DEFAULT_DEPTH: usize = 1;
 pub const DEFAULT_NODE_BUDGET: usize = 10_000_000;
-/// A context beyond this many symbols is refused: deeper trees learn nothing more here and
-/// cost time on every update.
-const MAX_TREE_DEPTH: usize = 64;
 
 impl ExplorationConfig {
     pub fn is_none(&self) -> bool {
@@ -164,6 +162,7 @@ pub struct Exploration {
     bonus: Bonus,
     c: f64,
     depth: usize,
+    budget: usize,
     layout: Layout,
     factors: Vec<Factor>,
 }
@@ -198,12 +197,6 @@ impl Exploration {
         let mut factors = Vec::with_capacity(targets.len());
         for target in targets {
             let (tree_depth, alphabet) = shape(target, &layout, depth, spec.n_actions);
-            if tree_depth > MAX_TREE_DEPTH {
-                return Err(format!(
-                    "[exploration] depth = {depth}: {tree_depth} context symbols per bit are \
-                     more than {MAX_TREE_DEPTH}"
-                ));
-            }
             factors.push(Factor {
                 target,
                 tree: Cts::new(tree_depth, alphabet, prior, share.max(1)),
@@ -214,9 +207,29 @@ impl Exploration {
             bonus,
             c: config.c.unwrap_or(DEFAULT_C),
             depth,
+            budget: config.node_budget.unwrap_or(DEFAULT_NODE_BUDGET),
             layout,
             factors,
         }))
+    }
+
+    /// The model for a run of `algo` on `spec`'s env: as [`Exploration::new`], and an error
+    /// for the evolution strategies, which rank candidates by their returns and take no
+    /// bonus.
+    pub fn for_run(
+        config: &ExplorationConfig,
+        spec: &EnvSpec,
+        algo: crate::Algo,
+    ) -> Result<Option<Self>, String> {
+        let model = Self::new(config, spec)?;
+        if model.is_some() && matches!(algo, crate::Algo::Cem | crate::Algo::CmaEs) {
+            return Err(format!(
+                "[exploration] model: {} ranks candidates by their returns and takes no bonus; \
+                 use a gradient method, or model = \"none\"",
+                algo.name()
+            ));
+        }
+        Ok(model)
     }
 
     pub fn kind(&self) -> ModelKind {
@@ -282,19 +295,93 @@ impl Exploration {
         (bonuses, metrics)
     }
 
-    /// Writes every factor's tree as `explore.f{i}.*` tensors.
-    pub fn save(&self, out: &mut TensorWriter) {
-        for (i, f) in self.factors.iter().enumerate() {
-            f.tree.save(&format!("explore.f{i}"), out);
+    /// The settings the model was made from, every default filled in (a checkpoint keeps
+    /// them, and a resumed run must have the same).
+    pub fn resolved(&self) -> ExplorationConfig {
+        let shape = &self.factors[0].tree;
+        ExplorationConfig {
+            model: self.kind,
+            c: Some(self.c),
+            bonus: Some(self.bonus),
+            depth: Some(self.depth),
+            prior: Some(shape.prior()),
+            node_budget: Some(self.budget),
         }
     }
 
-    /// Reads every factor's tree back into this model (made from the same config).
-    pub fn load(&mut self, input: &TensorReader<'_>) -> Result<(), CheckpointError> {
-        for (i, f) in self.factors.iter_mut().enumerate() {
-            f.tree.load(&format!("explore.f{i}"), input)?;
+    /// The model's state: its settings and trees.
+    pub fn state(&self) -> SavedModel {
+        SavedModel {
+            config: self.resolved(),
+            trees: self.factors.iter().map(|f| f.tree.clone()).collect(),
+        }
+    }
+
+    /// Continues from a saved state; refuses one made with other settings.
+    pub fn restore(&mut self, saved: SavedModel) -> Result<(), String> {
+        let fits = saved.config == self.resolved()
+            && saved.trees.len() == self.factors.len()
+            && saved
+                .trees
+                .iter()
+                .zip(&self.factors)
+                .all(|(t, f)| t.same_shape(&f.tree));
+        if !fits {
+            return Err(format!(
+                "its exploration model ({}) is not the config's ({})",
+                saved.config.describe(),
+                self.resolved().describe()
+            ));
+        }
+        for (f, tree) in self.factors.iter_mut().zip(saved.trees) {
+            f.tree = tree;
         }
         Ok(())
+    }
+}
+
+/// A density model as a checkpoint holds it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SavedModel {
+    pub config: ExplorationConfig,
+    pub trees: Vec<Cts>,
+}
+
+impl SavedModel {
+    /// Writes the trees as `explore.f{i}.*` tensors; the settings go in the metadata as a
+    /// TOML document ([`SavedModel::metadata`]).
+    pub fn save(&self, out: &mut TensorWriter) {
+        for (i, tree) in self.trees.iter().enumerate() {
+            tree.save(&format!("explore.f{i}"), out);
+        }
+    }
+
+    /// The settings as the checkpoint's metadata holds them.
+    pub fn metadata(&self) -> String {
+        toml::to_string(&self.config).unwrap_or_default()
+    }
+
+    /// Reads back what [`SavedModel::save`] wrote, with the settings from the metadata.
+    pub fn load(config: &str, input: &TensorReader<'_>) -> Result<Self, CheckpointError> {
+        let config: ExplorationConfig = toml::from_str(config)
+            .map_err(|e| input.error(format!("exploration metadata: {}", e.message().trim())))?;
+        let mut trees = Vec::new();
+        while Cts::saved(&format!("explore.f{}", trees.len()), input) {
+            trees.push(Cts::load(&format!("explore.f{}", trees.len()), input)?);
+        }
+        if trees.is_empty() {
+            return Err(input.error("an exploration model without trees"));
+        }
+        Ok(Self { config, trees })
+    }
+}
+
+impl ExplorationConfig {
+    /// The settings on one line, for messages.
+    pub fn describe(&self) -> String {
+        let table = toml::Table::try_from(self).unwrap_or_default();
+        let items: Vec<String> = table.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+        items.join(", ")
     }
 }
 
@@ -323,8 +410,46 @@ fn shape(target: Target, layout: &Layout, depth: usize, n_actions: usize) -> (us
             1 + layout.obs_codes() * (layout.row_actions as u32 + 1),
         ),
         Target::Position => (0, layout.positions().max(2)),
-        Target::Bit(j) => (has_action + j + depth * (layout.obs_bits() + has_action), 2),
+        Target::Bit(j) => (has_action + depth + j, 2),
         Target::Action => (1, n_actions as u32),
+    }
+}
+
+impl cts::Recoding {
+    fn logs(self) -> (f64, f64) {
+        (self.before.ln(), self.after.ln())
+    }
+}
+
+/// The log of a product of probabilities, multiplied out and taken with one `ln` (a
+/// symbol's probability is at least the prior's share of its node's count, so a product of
+/// a few is far from underflow; it is folded into the log before it could be).
+#[derive(Clone, Copy, Debug)]
+struct LogProduct {
+    log: f64,
+    product: f64,
+}
+
+impl Default for LogProduct {
+    fn default() -> Self {
+        Self {
+            log: 0.0,
+            product: 1.0,
+        }
+    }
+}
+
+impl LogProduct {
+    fn times(&mut self, p: f64) {
+        self.product *= p;
+        if self.product < 1e-200 {
+            self.log += self.product.ln();
+            self.product = 1.0;
+        }
+    }
+
+    fn ln(self) -> f64 {
+        self.log + self.product.ln()
     }
 }
 
@@ -352,27 +477,22 @@ impl Factor {
             .iter()
             .enumerate()
             .map(|(i, rows)| match self.target {
-                Target::Position => {
-                    let g = self.tree.update(&[], positions[i]);
-                    (g.before, g.after)
-                }
+                Target::Position => self.tree.update(&[], positions[i]).logs(),
                 Target::Row(r) => {
                     context.clear();
                     context.extend(
                         (1..=depth).map(|d| row_symbol(&row(rows, r + d), layout.row_actions)),
                     );
-                    let g = self
-                        .tree
-                        .update(&context, row_symbol(&row(rows, r), layout.row_actions));
-                    (g.before, g.after)
+                    self.tree
+                        .update(&context, row_symbol(&row(rows, r), layout.row_actions))
+                        .logs()
                 }
                 Target::Action => {
                     let newest = row_symbol(&row(rows, 0), layout.row_actions);
-                    let g = self.tree.update(&[newest], actions[i]);
-                    (g.before, g.after)
+                    self.tree.update(&[newest], actions[i]).logs()
                 }
                 Target::Bit(j) => {
-                    let (mut before, mut after) = (0.0, 0.0);
+                    let (mut before, mut after) = (LogProduct::default(), LogProduct::default());
                     for r in (0..layout.rows).rev() {
                         let here = row(rows, r);
                         if !here.filled {
@@ -382,25 +502,20 @@ impl Factor {
                         if layout.row_actions > 0 {
                             context.push(here.action);
                         }
-                        context.extend((0..j).rev().map(|b| layout.bit(here.obs, b)));
-                        for d in 1..=depth {
+                        context.extend((1..=depth).map(|d| {
                             let older = row(rows, r + d);
-                            context.extend((0..layout.obs_bits()).rev().map(|b| {
-                                if older.filled {
-                                    layout.bit(older.obs, b)
-                                } else {
-                                    2
-                                }
-                            }));
-                            if layout.row_actions > 0 {
-                                context.push(older.action);
+                            if older.filled {
+                                layout.bit(older.obs, j)
+                            } else {
+                                2
                             }
-                        }
+                        }));
+                        context.extend((0..j).rev().map(|b| layout.bit(here.obs, b)));
                         let g = self.tree.update(&context, layout.bit(here.obs, j));
-                        before += g.before;
-                        after += g.after;
+                        before.times(g.before);
+                        after.times(g.after);
                     }
-                    (before, after)
+                    (before.ln(), after.ln())
                 }
             })
             .collect()

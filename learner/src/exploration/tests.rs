@@ -12,10 +12,10 @@ fn close(a: f64, b: f64) -> bool {
 fn assert_recoding(tree: &mut Cts, context: &[u32], x: u32, before: f64, after: f64) {
     let g = tree.update(context, x);
     assert!(
-        close(g.before, before.ln()) && close(g.after, after.ln()),
+        close(g.before, before) && close(g.after, after),
         "{x} after {context:?}: got ({}, {}), want ({before}, {after})",
-        g.before.exp(),
-        g.after.exp()
+        g.before,
+        g.after
     );
 }
 
@@ -165,8 +165,9 @@ proptest! {
             let x = x % k;
             let g = tree.update(&context, x);
             let (before, after) = reference.update(&context, x);
-            prop_assert!((g.before - before).abs() < 1e-9 && (g.after - after).abs() < 1e-9,
-                "({}, {}) against the reference's ({before}, {after})", g.before, g.after);
+            let (b, a) = (g.before.ln(), g.after.ln());
+            prop_assert!((b - before).abs() < 1e-9 && (a - after).abs() < 1e-9,
+                "({b}, {a}) against the reference's ({before}, {after})");
         }
     }
 
@@ -181,7 +182,7 @@ proptest! {
         let mut tree = Cts::new(depth, k, prior, 1 << 20);
         for (context, x) in steps {
             let g = tree.update(&context, x % k);
-            prop_assert!(g.after >= g.before - 1e-12, "rho' {} < rho {}", g.after, g.before);
+            prop_assert!(g.after >= g.before * (1.0 - 1e-12), "rho' {} < rho {}", g.after, g.before);
         }
     }
 
@@ -220,8 +221,8 @@ fn a_query_gives_what_the_next_update_reports_as_before() {
         let x = (seed >> 60) as u32 % 4;
         let asked = tree.log_prob(&context, x);
         let g = tree.update(&context, x);
-        assert_eq!(asked, g.before);
-        assert_eq!(tree.log_prob(&context, x), g.after);
+        assert_eq!(asked, g.before.ln());
+        assert_eq!(tree.log_prob(&context, x), g.after.ln());
     }
 }
 
@@ -236,9 +237,9 @@ fn the_pseudocount_of_a_count_model_is_its_count() {
             let g = tree.update(&[], 2);
             let want = f64::from(n) + a;
             assert!(
-                (pseudocount(g.before, g.after) - want).abs() < 1e-9 * (1.0 + want),
+                (pseudocount(g.before.ln(), g.after.ln()) - want).abs() < 1e-9 * (1.0 + want),
                 "{prior:?} after {n}: {}",
-                pseudocount(g.before, g.after)
+                pseudocount(g.before.ln(), g.after.ln())
             );
             tree.update(&[], n % 2); // other symbols do not count
         }

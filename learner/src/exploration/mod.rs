@@ -258,24 +258,25 @@ impl Exploration {
             .map(|input| self.layout.position(input).unwrap_or(0))
             .collect();
         let (layout, depth) = (&self.layout, self.depth);
-        // Each factor's (ln rho, ln rho') per step; factors are independent.
-        let per_factor: Vec<Vec<(f64, f64)>> = self
+        // Each factor's (rho, rho') per step; factors are independent.
+        let per_factor: Vec<Vec<(LogProduct, LogProduct)>> = self
             .factors
             .par_iter_mut()
             .map(|f| f.learn(layout, depth, &steps, &positions, actions))
             .collect();
         let mut bonuses = Vec::with_capacity(n);
         for i in 0..n {
-            let (mut before, mut after) = (0.0, 0.0);
+            let (mut before, mut after) = (LogProduct::default(), LogProduct::default());
             let mut action = (0.0, 0.0);
             for (f, gains) in self.factors.iter().zip(&per_factor) {
                 if f.target == Target::Action {
-                    action = gains[i];
+                    action = (gains[i].0.ln(), gains[i].1.ln());
                 } else {
-                    before += gains[i].0;
-                    after += gains[i].1;
+                    before.times_all(gains[i].0);
+                    after.times_all(gains[i].1);
                 }
             }
+            let (before, after) = (before.ln(), after.ln());
             let history = pseudocount(before, after);
             bonuses.push(match self.bonus {
                 Bonus::Pseudocount => self.c / (history + 0.01).sqrt(),
@@ -416,8 +417,8 @@ fn shape(target: Target, layout: &Layout, depth: usize, n_actions: usize) -> (us
 }
 
 impl cts::Recoding {
-    fn logs(self) -> (f64, f64) {
-        (self.before.ln(), self.after.ln())
+    fn products(self) -> (LogProduct, LogProduct) {
+        (LogProduct::of(self.before), LogProduct::of(self.after))
     }
 }
 
@@ -440,6 +441,17 @@ impl Default for LogProduct {
 }
 
 impl LogProduct {
+    fn of(p: f64) -> Self {
+        let mut product = Self::default();
+        product.times(p);
+        product
+    }
+
+    fn times_all(&mut self, other: LogProduct) {
+        self.log += other.log;
+        self.times(other.product);
+    }
+
     fn times(&mut self, p: f64) {
         self.product *= p;
         if self.product < 1e-200 {
@@ -454,10 +466,10 @@ impl LogProduct {
 }
 
 impl Factor {
-    /// Learns every step's part of this factor in order; per step the log-probabilities
-    /// before and after. A factor with several symbols per history (a FAC-CTS bit, one per
+    /// Learns every step's part of this factor in order; per step the probabilities before
+    /// and after (as products, for one `ln` per history). A factor with several symbols per history (a FAC-CTS bit, one per
     /// row) learns them one after another, oldest row first, and its before (after) is the
-    /// sum of each symbol's before (after) its own update.
+    /// product of each symbol's before (after) its own update.
     fn learn(
         &mut self,
         layout: &Layout,
@@ -465,7 +477,7 @@ impl Factor {
         steps: &[Rows],
         positions: &[u32],
         actions: &[u32],
-    ) -> Vec<(f64, f64)> {
+    ) -> Vec<(LogProduct, LogProduct)> {
         let mut context = Vec::with_capacity(self.tree.depth());
         let empty = Row {
             filled: false,
@@ -477,7 +489,7 @@ impl Factor {
             .iter()
             .enumerate()
             .map(|(i, rows)| match self.target {
-                Target::Position => self.tree.update(&[], positions[i]).logs(),
+                Target::Position => self.tree.update(&[], positions[i]).products(),
                 Target::Row(r) => {
                     context.clear();
                     context.extend(
@@ -485,11 +497,11 @@ impl Factor {
                     );
                     self.tree
                         .update(&context, row_symbol(&row(rows, r), layout.row_actions))
-                        .logs()
+                        .products()
                 }
                 Target::Action => {
                     let newest = row_symbol(&row(rows, 0), layout.row_actions);
-                    self.tree.update(&[newest], actions[i]).logs()
+                    self.tree.update(&[newest], actions[i]).products()
                 }
                 Target::Bit(j) => {
                     let (mut before, mut after) = (LogProduct::default(), LogProduct::default());
@@ -515,7 +527,7 @@ impl Factor {
                         before.times(g.before);
                         after.times(g.after);
                     }
-                    (before.ln(), after.ln())
+                    (before, after)
                 }
             })
             .collect()

@@ -320,6 +320,26 @@ mod tests {
     use protocol::transport::in_process::InProcessLearner;
     use protocol::{NetworkConfig, SlotBatch};
 
+    /// The inverse-CDF action after the draws `protocol/src/draw.rs` pins, pinned for other
+    /// languages too (`python/tests/test_streams.py`).
+    #[test]
+    fn actions_after_the_pinned_draws_are_pinned() {
+        let mut s = protocol::stream_rng(7, &[3, 1, 4, 1]);
+        for n in [2, 3, 7, 1000, 1] {
+            s.below(n);
+        }
+        for _ in 0..3 {
+            s.unit();
+        }
+        for p in [0.85, 0.85, 0.5, 0.0, 1.0, 0.25] {
+            s.chance(protocol::Chance::new(p));
+        }
+        let actions: Vec<usize> = (0..6)
+            .map(|_| sample_action(&[0.2, 0.5, 0.3], &mut s))
+            .collect();
+        assert_eq!(actions, [2, 1, 1, 1, 2, 1]);
+    }
+
     #[test]
     fn a_malformed_weights_message_is_refused_and_the_old_weights_stay() {
         let env = make_env(&EnvConfig::new("fvrs-5-5-full")).unwrap();

@@ -98,6 +98,26 @@ mod tests {
     use super::*;
     use crate::stream_rng;
 
+    /// The draws other languages must reproduce: the Python package's
+    /// `python/tests/test_streams.py` pins the same values (and the inverse-CDF action that
+    /// follows them, `actor/src/sampler.rs`).
+    #[test]
+    fn the_draws_are_pinned_for_other_languages() {
+        let mut s = stream_rng(7, &[3, 1, 4, 1]);
+        let below: Vec<u32> = [2, 3, 7, 1000, 1].iter().map(|&n| s.below(n)).collect();
+        assert_eq!(below, [1, 1, 3, 664, 0]);
+        let unit: Vec<f64> = (0..3).map(|_| s.unit()).collect();
+        assert_eq!(
+            unit,
+            [0.8364207496486694, 0.29983598074616113, 0.4319052741149315]
+        );
+        let chance: Vec<bool> = [0.85, 0.85, 0.5, 0.0, 1.0, 0.25]
+            .iter()
+            .map(|&p| s.chance(Chance::new(p)))
+            .collect();
+        assert_eq!(chance, [true, true, true, false, true, false]);
+    }
+
     #[test]
     fn below_covers_its_range_uniformly() {
         let mut rng = stream_rng(1, &[]);

@@ -336,3 +336,54 @@ fn a_selection_of_a_batch_is_bit_identical_to_evaluating_its_states_anew() {
         assert_eq!(g, anew.vjp(&cot));
     }
 }
+
+/// The forward pass other languages must reproduce: `python/tests/fixtures/networks.json`
+/// holds, for a small MLP and a small CNN, parameters, inputs and the probabilities
+/// [`Network::probabilities`] gives (the Python package's forward pass is tested against
+/// it). This test fails when the file no longer matches; `COPS_WRITE_FIXTURES=1` rewrites it.
+#[test]
+fn the_forward_pass_fixture_for_other_languages_is_current() {
+    let list =
+        |v: &mut dyn Iterator<Item = String>| format!("[{}]", v.collect::<Vec<_>>().join(", "));
+    let mut entries = Vec::new();
+    for (net, config) in [
+        (tiny_mlp(), r#"{"kind": "mlp", "hidden": [4, 3]}"#),
+        (
+            tiny_cnn(),
+            r#"{"kind": "cnn", "row_width": 3, "kernel_rows": 2, "filters": 2, "hidden": [3]}"#,
+        ),
+    ] {
+        let params = random_params(&net, 5);
+        let inputs = random_inputs(&net, 4, 6);
+        let mut scratch = net.row_scratch();
+        let rows: Vec<String> = inputs
+            .chunks_exact(net.input_dim())
+            .map(|x| {
+                let mut p = vec![0.0; net.n_actions()];
+                net.probabilities(&params, x, &mut scratch, &mut p);
+                list(&mut p.iter().map(|v| format!("{v:?}")))
+            })
+            .collect();
+        entries.push(format!(
+            "{{\"network\": {config}, \"input_dim\": {}, \"n_actions\": {},\n \"params\": {},\n \"inputs\": {},\n \"probs\": [{}]}}",
+            net.input_dim(),
+            net.n_actions(),
+            list(&mut params.iter().map(|v| format!("{v:?}"))),
+            list(&mut inputs.chunks_exact(net.input_dim()).map(|x| list(&mut x.iter().map(|v| format!("{v:?}"))))),
+            rows.join(", ")
+        ));
+    }
+    let text = format!("[\n{}\n]\n", entries.join(",\n"));
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../python/tests/fixtures/networks.json");
+    if std::env::var_os("COPS_WRITE_FIXTURES").is_some() {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, &text).unwrap();
+    }
+    let committed = std::fs::read_to_string(&path).unwrap_or_default();
+    assert!(
+        committed == text,
+        "{} is not what the network computes now: rerun with COPS_WRITE_FIXTURES=1",
+        path.display()
+    );
+}

@@ -1,0 +1,148 @@
+"""One slot of work: copies of the environment stepped side by side on the streams the run
+assigns them, sampled with the policy, into the batch's arrays (docs/wire-protocol.md, "The
+random streams"; the Rust twin is `actor/src/sampler.rs`).
+
+Copy c steps its environment on ``stream(seed, [iteration, slot, c, 0])`` and picks actions
+on ``stream(seed, [iteration, slot, c, 1])``; it runs whole episodes until it has at least
+``steps_per_copy`` steps (it is told to finish before the step that reaches the quota, so an
+episode ending on that very step is its last). The batch holds the copies one after another.
+"""
+
+import copy
+from dataclasses import dataclass, field
+from typing import List
+
+import numpy as np
+
+from .network import Network
+from .streams import stream
+
+ENV_STREAM, POLICY_STREAM = 0, 1
+
+
+@dataclass
+class Batch:
+    """A sampled slot's arrays, in the wire order."""
+
+    inputs: np.ndarray  # f32 [n, input_dim]
+    actions: np.ndarray  # u32 [n]
+    rewards: np.ndarray  # f32 [n], after reward_scale
+    terminated: np.ndarray  # u8 [n]
+    truncated: np.ndarray  # u8 [n]
+    behaviour_probs: np.ndarray  # f32 [n]
+    episode_starts: np.ndarray  # u32 [e]
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.actions)
+
+
+@dataclass
+class _Copy:
+    env: object
+    env_rng: object
+    policy_rng: object
+    running: bool = True
+    last_episode: bool = False
+    inputs: List[np.ndarray] = field(default_factory=list)
+    actions: List[int] = field(default_factory=list)
+    rewards: List[float] = field(default_factory=list)
+    terminated: List[int] = field(default_factory=list)
+    truncated: List[int] = field(default_factory=list)
+    probs: List[float] = field(default_factory=list)
+    episode_starts: List[int] = field(default_factory=lambda: [0])
+
+
+def _episodes(copies, reward_scale, input_dim, step_all):
+    """Steps the copies until none runs; ``step_all(rows, active)`` gives one (action,
+    probability) per active copy."""
+    rows = np.zeros((len(copies), input_dim), dtype=np.float32)
+    while any(c.running for c in copies):
+        active = [i for i, c in enumerate(copies) if c.running]
+        for i in active:
+            copies[i].env.write_input(rows[i])
+        picks = step_all(rows, active)
+        for i, (action, prob) in zip(active, picks):
+            c = copies[i]
+            reward, terminated, truncated = c.env.step(action, c.env_rng)
+            c.inputs.append(rows[i].copy())
+            c.actions.append(action)
+            c.rewards.append(float(np.float32(reward * reward_scale)))
+            c.terminated.append(int(bool(terminated)))
+            c.truncated.append(int(bool(truncated)))
+            c.probs.append(prob)
+            if terminated or truncated:
+                if c.last_episode:
+                    c.running = False
+                else:
+                    c.env.reset(c.env_rng)
+                    c.episode_starts.append(len(c.actions))
+
+
+def _batch(copies, input_dim) -> Batch:
+    starts, offset = [], 0
+    for c in copies:
+        starts.extend(s + offset for s in c.episode_starts)
+        offset += len(c.actions)
+    cat = lambda name, dtype: np.array([v for c in copies for v in getattr(c, name)], dtype)
+    inputs = [row for c in copies for row in c.inputs]
+    return Batch(
+        inputs=np.array(inputs, dtype=np.float32).reshape(-1, input_dim),
+        actions=cat("actions", np.uint32),
+        rewards=cat("rewards", np.float32),
+        terminated=cat("terminated", np.uint8),
+        truncated=cat("truncated", np.uint8),
+        behaviour_probs=cat("probs", np.float32),
+        episode_starts=np.array(starts, dtype=np.uint32),
+    )
+
+
+def sample_slot(template, network: Network, params, seed: int, iteration: int, slot: int,
+                copies: int, steps_per_copy: int) -> Batch:
+    """The batch of one slot of gradient work, from deep copies of ``template``."""
+    spec = template.spec()
+    quota = max(steps_per_copy, 1)
+    runs = []
+    for c in range(max(copies, 1)):
+        path = lambda purpose: [iteration, slot, c, purpose]
+        run = _Copy(copy.deepcopy(template), stream(seed, path(ENV_STREAM)),
+                    stream(seed, path(POLICY_STREAM)))
+        run.env.reset(run.env_rng)
+        runs.append(run)
+
+    def step_all(rows, active):
+        probs = network.probabilities(params, rows[active])
+        picks = []
+        for k, i in enumerate(active):
+            c = runs[i]
+            action = c.policy_rng.action(probs[k])
+            if len(c.actions) + 1 >= quota:
+                c.last_episode = True
+            picks.append((action, float(np.float32(probs[k][action]))))
+        return picks
+
+    _episodes(runs, spec.reward_scale, spec.input_dim, step_all)
+    return _batch(runs, spec.input_dim)
+
+
+def sample_candidates(template, network: Network, population, seed: int, iteration: int,
+                      begin: int, end: int) -> Batch:
+    """Evolution strategies: one whole episode for each candidate ``begin..end``, candidate
+    i on ``stream(seed, [iteration, i, purpose])`` with its own parameters (row i of
+    ``population``)."""
+    spec = template.spec()
+    runs = []
+    for i in range(begin, end):
+        run = _Copy(copy.deepcopy(template), stream(seed, [iteration, i, ENV_STREAM]),
+                    stream(seed, [iteration, i, POLICY_STREAM]), last_episode=True)
+        run.env.reset(run.env_rng)
+        _episodes([run], spec.reward_scale, spec.input_dim,
+                  lambda rows, active, i=i, run=run: [_pick(network, population[i], rows[0], run)])
+        runs.append(run)
+    return _batch(runs, spec.input_dim)
+
+
+def _pick(network, params, row, run):
+    probs = network.probabilities(params, row[None, :])[0]
+    action = run.policy_rng.action(probs)
+    return action, float(np.float32(probs[action]))

@@ -55,14 +55,23 @@ class Network:
             shapes.append((1, fan_in, units))
             fan_in = units
         self.layers: List[Layer] = []
+        self._blocks = []
         offset = 0
-        for rows, fin, fout in shapes:
+        for i, (rows, fin, fout) in enumerate(shapes):
+            name = "conv" if kind == "cnn" and i == 0 else "dense"
+            self._blocks.append((f"{name}{i}.weight", offset, [fin, fout]))
+            self._blocks.append((f"{name}{i}.bias", offset + fin * fout, [fout]))
             self.layers.append(Layer(offset, offset + fin * fout, rows, fin, fout))
             offset += fin * fout + fout
+        self._blocks.append(("theta", offset, [fan_in, n_actions]))
         self.theta = offset
         self.features = fan_in
         self.n_params = offset + fan_in * n_actions
         self.input_dim, self.n_actions, self.window = input_dim, n_actions, window
+
+    def blocks(self):
+        """The parameter blocks in order: (name, offset, shape), as the spec hash names them."""
+        return list(self._blocks)
 
     def probabilities(self, params: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """``inputs`` ``[copies, input_dim]`` (float32) -> probabilities ``[copies,

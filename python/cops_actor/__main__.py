@@ -1,0 +1,37 @@
+"""`python -m cops_actor --env MODULE:NAME --run-id ID --actor-id N`: serves the environment
+``MODULE.NAME()`` as one actor of a run (what `launcher --actor-cmd` starts, with a wrapper
+script that names the env; the launcher adds `--run-id`, `--actor-id` and `--config`)."""
+
+import argparse
+import importlib
+import sys
+
+from .serve import ServeError, serve
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m cops_actor", description=__doc__)
+    parser.add_argument("--env", required=True, help="MODULE:NAME of an Env class or factory")
+    parser.add_argument("--run-id", required=True)
+    parser.add_argument("--actor-id", type=int, required=True)
+    parser.add_argument("--config", help="the run's config (accepted; the learner owns it)")
+    parser.add_argument("--learner-wait-s", type=float, default=600.0)
+    args = parser.parse_args(argv)
+    module, _, name = args.env.partition(":")
+    try:
+        env = getattr(importlib.import_module(module), name or "Env")()
+    except (ImportError, AttributeError) as e:
+        print(f"error: --env {args.env}: {e}", file=sys.stderr)
+        return 2
+    try:
+        report = serve(env, args.run_id, args.actor_id, learner_wait=args.learner_wait_s)
+    except ServeError as e:
+        print(f"error: actor {args.actor_id}: {e}", file=sys.stderr)
+        return 130 if "signal" in str(e) else 1
+    print(f"actor {args.actor_id} of run {args.run_id}: {report.slots} slots, "
+          f"{report.steps} steps", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -39,11 +39,11 @@ def mixed_actor(tmp_path):
     return script
 
 
-def run(tmp_path, name, actor_cmd, actors=2, iterations=20):
+def run(tmp_path, name, actor_cmd, actors=2, iterations=20, config=ROOT / "tests" / "tiger.toml"):
     run_dir = tmp_path / name
     out = subprocess.run(
         [str(LAUNCHER), "--actors", str(actors), "--actor-cmd", str(actor_cmd), "--config",
-         str(ROOT / "tests" / "tiger.toml"), "--iterations", str(iterations), "--seed", "3",
+         str(config), "--iterations", str(iterations), "--seed", "3",
          "--set", "sampling.steps_per_iteration=1000", "--run-dir", str(run_dir)],
         capture_output=True, text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT / "python")})
     assert out.returncode == 0, out.stderr

@@ -194,6 +194,39 @@ pub struct LearnerState {
     pub exploration: Option<SavedModel>,
 }
 
+/// The returns a gradient method's update sees: the batch's rewards, with TRPO+entropy's
+/// bonus when it puts the entropy in the reward and the exploration bonus when the run has a
+/// model (which learns the batch's histories here; `seconds` is how long it took).
+fn returns(
+    config: &AlgorithmConfig,
+    spec: &EnvSpec,
+    batch: &IterationBatch,
+    entropies: &[f64],
+    exploration: Option<&mut Exploration>,
+    seconds: &mut f64,
+) -> (Vec<f64>, Option<crate::exploration::ExplorationMetrics>) {
+    let mut rewards = batch.rewards.clone();
+    if config.algo == Algo::TrpoEnt && config.entropy_in_reward {
+        for (r, h) in rewards.iter_mut().zip(entropies) {
+            *r += config.entcoeff * h;
+        }
+    }
+    let metrics = exploration.map(|model| {
+        let started = std::time::Instant::now();
+        let (bonuses, metrics) = model.bonuses(&batch.inputs, &batch.actions, spec.input_dim);
+        for (r, b) in rewards.iter_mut().zip(&bonuses) {
+            *r += b;
+        }
+        *seconds = started.elapsed().as_secs_f64();
+        metrics
+    });
+    let returns = match config.discount_from.unwrap_or_default() {
+        DiscountFrom::Step => batch.discounted_returns(&rewards, spec.discount),
+        DiscountFrom::Start => batch.returns_discounted_from_start(&rewards, spec.discount),
+    };
+    (returns, metrics)
+}
+
 /// Rounds to the f32 grid the weights message carries.
 fn to_f32_grid(params: &mut [f64]) {
     for p in params {
@@ -513,29 +546,16 @@ impl Learner {
         let entropies: Vec<f64> = probs_old.chunks_exact(a).map(entropy).collect();
         let entropy_old = entropies.iter().sum::<f64>() / entropies.len() as f64;
 
-        // Returns (with the entropy bonus in the reward when asked), baseline, centring.
-        let mut rewards = batch.rewards.clone();
-        if self.config.algo == Algo::TrpoEnt && self.config.entropy_in_reward {
-            for (r, h) in rewards.iter_mut().zip(&entropies) {
-                *r += self.config.entcoeff * h;
-            }
-        }
-        let exploration = self.exploration.as_mut().map(|model| {
-            let started = std::time::Instant::now();
-            let (bonuses, metrics) =
-                model.bonuses(&batch.inputs, &batch.actions, self.spec.input_dim);
-            for (r, b) in rewards.iter_mut().zip(&bonuses) {
-                *r += b;
-            }
-            self.explore_seconds = started.elapsed().as_secs_f64();
-            metrics
-        });
-        let returns = match self.config.discount_from.unwrap_or_default() {
-            DiscountFrom::Step => batch.discounted_returns(&rewards, self.spec.discount),
-            DiscountFrom::Start => {
-                batch.returns_discounted_from_start(&rewards, self.spec.discount)
-            }
-        };
+        // Returns (with the entropy and exploration bonuses in the reward), baseline,
+        // centring.
+        let (returns, exploration) = returns(
+            &self.config,
+            &self.spec,
+            &batch,
+            &entropies,
+            self.exploration.as_mut(),
+            &mut self.explore_seconds,
+        );
         let mut baseline_rng = stream_rng(self.seed, &[BASELINE_STREAM, iteration]);
         let values = self.baseline.values(
             &batch,

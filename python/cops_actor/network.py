@@ -5,9 +5,13 @@ slot.
 The input is cut into windows (the whole input for an MLP; ``kernel_rows`` consecutive rows
 of ``row_width`` values for the CNN, whose kernel spans a whole row, so its convolution is
 one dense layer applied to every window); then dense tanh layers; then ``theta`` without a
-bias, and a softmax. Each layer is ``y = b; y += x_k W[k, :]`` for k in order, with
-``tanh(v) = 1 - 2 / (exp(2 v) + 1)``, the Rust summation order, so the probabilities agree
-with the learner's to rounding (it checks them to 1e-4 relative).
+bias, and a softmax, with ``tanh(v) = 1 - 2 / (exp(2 v) + 1)`` as the Rust network has it.
+The products are numpy's (BLAS), which sum in another order than the Rust row kernel: the
+probabilities agree to about 1e-16 relative (a test holds them to 1e-13 against the Rust
+network), so an action differs from a Rust actor's only if a uniform draw falls within that
+of a boundary of the cumulative distribution, about once in 10^16 steps; the learner checks
+the probabilities to 1e-4. Summing in the Rust order instead (one numpy operation per input
+value) made a Tiger slot five times slower (one copy: 2.0 k against 10.8 k steps/s).
 """
 
 from dataclasses import dataclass
@@ -93,15 +97,11 @@ class Network:
                 inp = np.stack([x[:, s : s + layer.fan_in] for s in starts], axis=1)
             else:
                 inp = h.reshape(n, layer.rows, layer.fan_in)
-            y = np.broadcast_to(b, (n, layer.rows, layer.fan_out)).copy()
-            for k in range(layer.fan_in):
-                y += inp[:, :, k : k + 1] * w[k]
+            y = inp @ w + b
             h = 1.0 - 2.0 / (np.exp(2.0 * y) + 1.0)
         h = h.reshape(n, self.features)
         theta = params[self.theta :].reshape(self.features, self.n_actions)
-        z = np.zeros((n, self.n_actions))
-        for k in range(self.features):
-            z += h[:, k : k + 1] * theta[k]
+        z = h @ theta
         z -= z.max(axis=1, keepdims=True)
         e = np.exp(z)
         return e / e.sum(axis=1, keepdims=True)

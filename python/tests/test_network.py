@@ -19,7 +19,7 @@ def test_the_probabilities_are_the_rust_networks(case):
     assert net.n_params == len(case["params"])
     got = net.probabilities(np.array(case["params"]), np.array(case["inputs"], dtype=np.float32))
     want = np.array(case["probs"])
-    # The same order of sums; only exp may differ from the Rust one in its last bit.
+    # Another order of sums (BLAS) and numpy's exp: rounding apart, the same.
     assert np.max(np.abs(got - want) / want) < 1e-13
 
 

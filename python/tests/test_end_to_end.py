@@ -39,12 +39,14 @@ def mixed_actor(tmp_path):
     return script
 
 
-def run(tmp_path, name, actor_cmd, actors=2, iterations=20, config=ROOT / "tests" / "tiger.toml"):
+def run(tmp_path, name, actor_cmd, actors=2, iterations=20, config=ROOT / "tests" / "tiger.toml",
+        sets=("sampling.steps_per_iteration=1000",)):
     run_dir = tmp_path / name
+    flags = [f for s in sets for f in ("--set", s)]
     out = subprocess.run(
         [str(LAUNCHER), "--actors", str(actors), "--actor-cmd", str(actor_cmd), "--config",
-         str(config), "--iterations", str(iterations), "--seed", "3",
-         "--set", "sampling.steps_per_iteration=1000", "--run-dir", str(run_dir)],
+         str(config), "--iterations", str(iterations), "--seed", "3", *flags,
+         "--run-dir", str(run_dir)],
         capture_output=True, text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT / "python")})
     assert out.returncode == 0, out.stderr
     return run_dir
@@ -100,3 +102,13 @@ def test_a_batch_with_wrong_probabilities_is_rejected_and_counted(tmp_path):
     # The slot was sampled again and the run's metrics are the undisturbed ones.
     assert deterministic(run_dir) == deterministic(run(tmp_path, "clean", python_actor(tmp_path),
                                                        actors=1, iterations=3))
+
+
+@needs_build
+def test_evolution_strategies_over_python_actors_give_the_rust_actors_metrics(tmp_path):
+    # CEM: every candidate's episode sampled on its own streams, by whichever actor.
+    sets = ('algorithm.algo="cem"',)
+    rust = deterministic(run(tmp_path, "rust-cem", RUST_TIGER, iterations=4, sets=sets))
+    assert len(rust) == 5
+    assert deterministic(run(tmp_path, "python-cem", python_actor(tmp_path), iterations=4,
+                             sets=sets)) == rust

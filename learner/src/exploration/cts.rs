@@ -190,6 +190,10 @@ impl Node {
     }
 }
 
+/// The deepest context a tree takes (the exploration models' deepest is 31: an action, 15
+/// rows and 15 bits).
+pub const MAX_DEPTH: usize = 48;
+
 /// One context tree.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Cts {
@@ -220,6 +224,10 @@ impl Cts {
     /// nodes (at least the root).
     pub fn new(depth: usize, alphabet: u32, prior: Prior, budget: usize) -> Self {
         assert!(alphabet >= 2, "a CTS alphabet has at least two symbols");
+        assert!(
+            depth <= MAX_DEPTH,
+            "a CTS context has at most {MAX_DEPTH} symbols"
+        );
         Self {
             depth,
             alphabet,
@@ -273,23 +281,30 @@ impl Cts {
 
     /// `ln` of the model's probability of `x` after `context`, changing nothing.
     pub fn log_prob(&self, context: &[u32], x: u32) -> f64 {
+        self.prob(context, x).ln()
+    }
+
+    /// The model's probability of `x` after `context`, changing nothing and allocating no
+    /// nodes.
+    pub fn prob(&self, context: &[u32], x: u32) -> f64 {
         debug_assert!(context.len() >= self.depth && x < self.alphabet);
         let (a, ka) = self.prior_terms();
-        let mut path = Vec::with_capacity(self.depth + 1);
-        let mut node = 0u32;
-        path.push(node);
+        // The path on the stack: queries are as frequent as updates (FAC-CTS asks every row
+        // twice per history).
+        let mut path = [0u32; MAX_DEPTH + 1];
+        let mut len = 1;
         for &symbol in &context[..self.depth] {
-            match self.nodes[node as usize].child(symbol) {
+            match self.nodes[path[len - 1] as usize].child(symbol) {
                 Some(c) => {
-                    node = c;
-                    path.push(c);
+                    path[len] = c;
+                    len += 1;
                 }
                 None => break,
             }
         }
         // Below a missing child the subtree is fresh: it predicts 1/K.
-        let mut below = (path.len() <= self.depth).then(|| 1.0 / f64::from(self.alphabet));
-        for &n in path.iter().rev() {
+        let mut below = (len <= self.depth).then(|| 1.0 / f64::from(self.alphabet));
+        for &n in path[..len].iter().rev() {
             let node = &self.nodes[n as usize];
             let est = node.estimate(x, a, ka);
             below = Some(match below {
@@ -297,7 +312,7 @@ impl Cts {
                 Some(z) => node.stay * est + node.split * z,
             });
         }
-        below.expect("the root is on every path").ln()
+        below.expect("the root is on every path")
     }
 
     /// Learns `x` after `context` and returns its probability before and after.
@@ -404,7 +419,12 @@ impl Cts {
         let children = input.required_u32(&format!("{name}.children"))?;
         let clock = input.required_u32(&format!("{name}.clock"))?;
         let long = |v: &[u32]| u64::from(v[0]) | (u64::from(v[1]) << 32);
-        if shape.len() != 5 || shape[1] < 2 || shape[2] > 1 || clock.len() != 4 {
+        if shape.len() != 5
+            || shape[0] as usize > MAX_DEPTH
+            || shape[1] < 2
+            || shape[2] > 1
+            || clock.len() != 4
+        {
             return Err(bad("its shape or clock is malformed"));
         }
         let prior = if shape[2] == 1 {

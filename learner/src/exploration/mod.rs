@@ -467,9 +467,10 @@ impl LogProduct {
 
 impl Factor {
     /// Learns every step's part of this factor in order; per step the probabilities before
-    /// and after (as products, for one `ln` per history). A factor with several symbols per history (a FAC-CTS bit, one per
-    /// row) learns them one after another, oldest row first, and its before (after) is the
-    /// product of each symbol's before (after) its own update.
+    /// and after (as products, for one `ln` per history). A factor with several symbols per
+    /// history (a FAC-CTS bit, one per row) gives the product of their probabilities under
+    /// the tree before it learns any of them and the product under the tree after it has
+    /// learnt them all, oldest row first.
     fn learn(
         &mut self,
         layout: &Layout,
@@ -479,6 +480,8 @@ impl Factor {
         actions: &[u32],
     ) -> Vec<(LogProduct, LogProduct)> {
         let mut context = Vec::with_capacity(self.tree.depth());
+        let (mut contexts, mut symbols) = (Vec::new(), Vec::new());
+        let mut distinct: Vec<(usize, i32)> = Vec::new();
         let empty = Row {
             filled: false,
             obs: 0,
@@ -504,17 +507,20 @@ impl Factor {
                     self.tree.update(&[newest], actions[i]).products()
                 }
                 Target::Bit(j) => {
-                    let (mut before, mut after) = (LogProduct::default(), LogProduct::default());
+                    // The history's symbols of this tree (one per filled row, oldest first),
+                    // their contexts back to back.
+                    let width = self.tree.depth();
+                    contexts.clear();
+                    symbols.clear();
                     for r in (0..layout.rows).rev() {
                         let here = row(rows, r);
                         if !here.filled {
                             continue;
                         }
-                        context.clear();
                         if layout.row_actions > 0 {
-                            context.push(here.action);
+                            contexts.push(here.action);
                         }
-                        context.extend((1..=depth).map(|d| {
+                        contexts.extend((1..=depth).map(|d| {
                             let older = row(rows, r + d);
                             if older.filled {
                                 layout.bit(older.obs, j)
@@ -522,12 +528,35 @@ impl Factor {
                                 2
                             }
                         }));
-                        context.extend((0..j).rev().map(|b| layout.bit(here.obs, b)));
-                        let g = self.tree.update(&context, layout.bit(here.obs, j));
-                        before.times(g.before);
-                        after.times(g.after);
+                        contexts.extend((0..j).rev().map(|b| layout.bit(here.obs, b)));
+                        symbols.push(layout.bit(here.obs, j));
                     }
-                    (before, after)
+                    // rho: every symbol under the tree as it was before this history; then
+                    // the tree learns them all; rho': every symbol under the tree after.
+                    // Rows that repeat (symbol and context) are asked once, their
+                    // probability raised to their count.
+                    let context = |i: usize| &contexts[i * width..(i + 1) * width];
+                    distinct.clear();
+                    for i in 0..symbols.len() {
+                        match distinct.iter_mut().find(|(k, _): &&mut (usize, i32)| {
+                            symbols[*k] == symbols[i] && context(*k) == context(i)
+                        }) {
+                            Some((_, count)) => *count += 1,
+                            None => distinct.push((i, 1)),
+                        }
+                    }
+                    let probability = |tree: &Cts| {
+                        let mut p = LogProduct::default();
+                        for &(i, count) in distinct.iter() {
+                            p.times(tree.prob(context(i), symbols[i]).powi(count));
+                        }
+                        p
+                    };
+                    let before = probability(&self.tree);
+                    for (i, &x) in symbols.iter().enumerate() {
+                        self.tree.update(context(i), x);
+                    }
+                    (before, probability(&self.tree))
                 }
             })
             .collect()

@@ -397,3 +397,102 @@ fn options_without_a_model_and_bad_values_are_one_line_errors() {
             .is_none()
     );
 }
+
+/// FAC-CTS' rho and rho' are every row's probability under the tree before any of a
+/// history's updates and after all of them, as written out here from the trees' own queries
+/// (docs/algorithms.md Section 6.3). The chain form (each row's before and after around its
+/// own update), which the first version used, gave bonuses a median 29 % and at the 95th
+/// percentile 2.7 times off these: a history repeats its rows' symbols, and the chain counts
+/// the gain of each repeat once, not once per row.
+#[test]
+fn fac_cts_bonuses_are_the_exact_pseudocounts_of_the_whole_history() {
+    let spec = spec("fvrs-5-7-noise", 115, 5);
+    let mut model = Exploration::new(&config(ModelKind::FacCts), &spec)
+        .unwrap()
+        .unwrap();
+    let mut seed = 11u64;
+    let mut next = || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (seed >> 33) as u32
+    };
+    // Episodes of 35 steps: a window sliding over readings that mostly repeat (a rock's
+    // reading is its type most of the time).
+    let mut batch = |steps: usize| -> Vec<f32> {
+        let mut inputs = Vec::new();
+        while inputs.len() < steps * 115 {
+            let types = next() % 128;
+            let mut stream = Vec::new();
+            for t in 0..35usize {
+                stream.push(if next() % 4 == 0 { next() % 128 } else { types });
+                let readings: Vec<Option<u8>> = (0..15)
+                    .map(|r| (r <= t).then(|| stream[t - r] as u8))
+                    .collect();
+                inputs.extend(fvrs_input(
+                    (next() % 5) as usize,
+                    (next() % 5) as usize,
+                    &readings,
+                ));
+            }
+        }
+        inputs.truncate(steps * 115);
+        inputs
+    };
+    for _ in 0..5 {
+        let b = batch(1000);
+        model.bonuses(&b, &vec![0; 1000], 115);
+    }
+    let b = batch(300);
+    let (ours, _) = model.clone().bonuses(&b, &vec![0; 300], 115);
+    // The exact form, one history at a time.
+    let mut exact = Vec::new();
+    for input in b.chunks_exact(115) {
+        let rows: Vec<Row> = (0..15).map(|r| model.layout.row(input, r)).collect();
+        let position = model.layout.position(input).unwrap();
+        let mut items: Vec<Vec<(Vec<u32>, u32)>> = Vec::new();
+        for f in &model.factors {
+            let mut list = Vec::new();
+            match f.target {
+                Target::Position => list.push((vec![], position)),
+                Target::Bit(j) => {
+                    for r in (0..15).rev().filter(|&r| rows[r].filled) {
+                        let mut context: Vec<u32> = (1..=model.depth)
+                            .map(|d| {
+                                rows.get(r + d)
+                                    .filter(|o| o.filled)
+                                    .map_or(2, |o| model.layout.bit(o.obs, j))
+                            })
+                            .collect();
+                        context.extend((0..j).rev().map(|b| model.layout.bit(rows[r].obs, b)));
+                        list.push((context, model.layout.bit(rows[r].obs, j)));
+                    }
+                }
+                _ => unreachable!("FAC-CTS has only bits and the position"),
+            }
+            items.push(list);
+        }
+        let sum = |m: &Exploration| -> f64 {
+            m.factors
+                .iter()
+                .zip(&items)
+                .map(|(f, list)| {
+                    list.iter()
+                        .map(|(c, x)| f.tree.log_prob(c, *x))
+                        .sum::<f64>()
+                })
+                .sum()
+        };
+        let before = sum(&model);
+        for (f, list) in model.factors.iter_mut().zip(&items) {
+            for (c, x) in list {
+                f.tree.update(c, *x);
+            }
+        }
+        let after = sum(&model);
+        exact.push(DEFAULT_C / (pseudocount(before, after) + 0.01).sqrt());
+    }
+    for (i, (o, e)) in ours.iter().zip(&exact).enumerate() {
+        assert!((o / e - 1.0).abs() < 1e-9, "step {i}: {o} against {e}");
+    }
+}

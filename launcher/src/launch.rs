@@ -51,6 +51,11 @@ pub struct LaunchArgs {
     /// Actor threads of the single-process mode [default: the number of cores].
     #[arg(long, value_name = "N", allow_hyphen_values = true, value_parser = clap::value_parser!(u64).range(1..=4096))]
     pub threads: Option<u64>,
+    /// Lets actors on other hosts join (`launcher join`) through a gateway listening here,
+    /// e.g. tcp/0.0.0.0:7447; the run's token goes to RUN_DIR/token and the terminal.
+    /// `--actors 0` then means no local actors.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Option<String>,
     /// Continues the run in DIR from its newest checkpoint, with its own config.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["env", "algo", "seed", "config", "sets", "run_dir"])]
     pub resume: Option<PathBuf>,
@@ -68,6 +73,9 @@ struct Launch {
     actor_cmd: Option<PathBuf>,
     /// The iceoryx2 run id of the multi-process mode.
     run_id: Option<String>,
+    /// Where the gateway for other hosts listens (`--listen`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    listen: Option<String>,
 }
 
 const LAUNCH_FILE: &str = "launch.toml";
@@ -156,6 +164,7 @@ fn prepare_resume(cli: &LaunchArgs, dir: &Path) -> Result<Prepared> {
         actors: cli.actors.unwrap_or(launch.actors),
         actor_cmd: cli.actor_cmd.clone().or(launch.actor_cmd),
         run_id: launch.run_id,
+        listen: cli.listen.clone().or(launch.listen),
     };
     if let Some(cmd) = &launch.actor_cmd {
         check_actor_cmd(cmd)?;
@@ -204,7 +213,9 @@ fn prepare_new(cli: &LaunchArgs) -> Result<Prepared> {
             .actor_cmd
             .as_ref()
             .map(|p| std::path::absolute(p).unwrap_or_else(|_| p.clone())),
-        run_id: (actors > 0 || cli.actor_cmd.is_some()).then(crate::processes::new_run_id),
+        run_id: (actors > 0 || cli.actor_cmd.is_some() || cli.listen.is_some())
+            .then(crate::processes::new_run_id),
+        listen: cli.listen.clone(),
     };
     let path = dir.join(LAUNCH_FILE);
     std::fs::write(&path, toml::to_string(&launch)?)
@@ -246,7 +257,7 @@ pub fn launch(cli: &LaunchArgs, stop: &AtomicBool) -> Result<()> {
         0
     };
     let reporter = Reporter::new(config.run.iterations, done);
-    if run.launch.actors > 0 || run.launch.actor_cmd.is_some() {
+    if run.launch.actors > 0 || run.launch.actor_cmd.is_some() || run.launch.listen.is_some() {
         as_processes(&run, &reporter, stop)
     } else {
         in_process(&run, cli.threads, &reporter, stop)
@@ -264,13 +275,20 @@ fn as_processes(run: &Prepared, reporter: &Reporter, stop: &AtomicBool) -> Resul
         .run_id
         .clone()
         .unwrap_or_else(crate::processes::new_run_id);
-    protocol::say!(
-        "run id {run_id}: learner and {} actor processes",
+    // Listening, the run may have no local actors at all.
+    let actors = if launch.listen.is_some() {
+        launch.actors
+    } else {
         launch.actors.max(1)
-    );
+    };
+    protocol::say!("run id {run_id}: learner and {actors} actor processes");
+    if let Some(listen) = &launch.listen {
+        invite(dir, &run_id, listen)?;
+    }
     let options = ProcessOptions {
         run_id: &run_id,
-        actors: launch.actors.max(1),
+        actors,
+        listen: launch.listen.as_deref(),
         actor_cmd: launch.actor_cmd.as_deref(),
         iterations: run.config.run.iterations,
         resume: run.resume,
@@ -304,6 +322,30 @@ fn as_processes(run: &Prepared, reporter: &Reporter, stop: &AtomicBool) -> Resul
         dir.join("metrics.csv").display(),
         report.actor_pids,
         report.actor_restarts
+    );
+    Ok(())
+}
+
+/// Makes (or keeps, on a resume) the run's token and tells the user how other hosts join.
+/// The token goes to the terminal and an owner-only file, never to a log.
+fn invite(dir: &Path, run_id: &str, listen: &str) -> Result<()> {
+    let path = dir.join(crate::processes::TOKEN_FILE);
+    let token = match protocol::token::read_token(&path) {
+        Ok(token) => token,
+        Err(_) => {
+            let token = protocol::token::new_token().map_err(crate::Error::failed)?;
+            protocol::token::write_private(&path, &format!("{token}\n"))
+                .map_err(crate::Error::failed)?;
+            token
+        }
+    };
+    let port = listen.rsplit(':').next().unwrap_or("7447");
+    protocol::say!(
+        "listening for other hosts on {listen}; run token {token} (also in {})",
+        path.display()
+    );
+    protocol::say!(
+        "  join with: COPS_RUN_TOKEN={token} launcher join --connect tcp/THIS_HOST:{port} --run-id {run_id} --actors N"
     );
     Ok(())
 }

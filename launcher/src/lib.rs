@@ -10,7 +10,8 @@
 //!   which actor threads and the learner talk over the in-process transport exactly as the
 //!   processes of the distributed mode do.
 //! * [`processes`]: the distributed mode (`--actors N`): learner and actor child processes,
-//!   supervised.
+//!   supervised (and, with `--listen`, a gateway for other hosts); [`join`]: another host's
+//!   actors for such a run (`launcher join`).
 //! * [`experiment`], [`sweep`]: experiments as files and `launcher reproduce`.
 //! * [`report`], [`stats`]: tables with the thesis' marking (Welch's t-test) and SVG curves.
 //! * [`eval`], [`trace`]: a checkpoint's policy on fresh episodes; its Pocman paths drawn.
@@ -21,6 +22,7 @@ pub mod config;
 pub mod error;
 pub mod eval;
 pub mod experiment;
+pub mod join;
 pub mod launch;
 pub mod processes;
 pub mod report;

@@ -63,6 +63,9 @@ enum Tool {
     /// are compared with the same run undisturbed (`--actors 0`). Exit 0 when they are
     /// identical and no shared memory is left; 1 otherwise.
     Soak(launcher::tools::SoakArgs),
+    /// Adds this host's actors to a run whose learner listens on another host
+    /// (`launcher --listen ...` printed the command, the run id and the token).
+    Join(launcher::join::JoinArgs),
     /// Re-runs finished runs from their own config.toml (in one process) and compares their
     /// deterministic metrics with the recorded ones, value for value. Exit 0 when every run
     /// is identical, 1 otherwise.
@@ -108,6 +111,7 @@ fn tool(tool: Tool) -> launcher::Result<()> {
             out,
         } => tools::trace(run, episodes, seed, sets, out),
         Tool::Soak(args) => tools::soak(args, &STOP),
+        Tool::Join(args) => launcher::join::join(&args, &STOP),
         Tool::Verify { runs, iterations } => tools::verify(runs, iterations, &STOP),
         Tool::Eval {
             run,

@@ -179,6 +179,128 @@ pub struct ProcessOptions<'a> {
     pub resume: bool,
     /// When a dead actor is started again.
     pub restarts: RestartPolicy,
+    /// Other hosts' actors join through a gateway listening here (`tcp/ADDRESS:PORT`); the
+    /// run's token is `DIR/token`.
+    pub listen: Option<&'a str>,
+}
+
+/// The gateway that serves run `run_id` to other hosts on `listen`; remote actor ids start
+/// above the `local_actors`.
+fn gateway_command(
+    dir: &Path,
+    run_id: &str,
+    listen: &str,
+    local_actors: usize,
+) -> crate::Result<Command> {
+    let mut command = Command::new(sibling_binary("gateway")?);
+    command
+        .arg("serve")
+        .args(["--run-id", run_id, "--listen", listen])
+        .arg("--token-file")
+        .arg(dir.join(TOKEN_FILE))
+        .arg("--config")
+        .arg(dir.join("config.toml"))
+        .args(["--first-remote-id", &local_actors.to_string()]);
+    Ok(command)
+}
+
+/// The run token's file in a run directory (owner-only; never logged).
+pub const TOKEN_FILE: &str = "token";
+
+/// A helper process (a gateway) that is restarted when it dies, by the same policy as an
+/// actor.
+pub(crate) struct Supervised {
+    command: Command,
+    log: PathBuf,
+    what: &'static str,
+    policy: RestartPolicy,
+    pub(crate) child: Child,
+    recent: std::collections::VecDeque<Instant>,
+    restart_at: Option<Instant>,
+    gave_up: bool,
+}
+
+impl Supervised {
+    pub(crate) fn start(
+        mut command: Command,
+        log: PathBuf,
+        what: &'static str,
+        policy: RestartPolicy,
+    ) -> crate::Result<Self> {
+        let child = Self::spawn(&mut command, &log, what)?;
+        Ok(Self {
+            command,
+            log,
+            what,
+            policy,
+            child,
+            recent: std::collections::VecDeque::new(),
+            restart_at: None,
+            gave_up: false,
+        })
+    }
+
+    fn spawn(command: &mut Command, log: &Path, what: &str) -> crate::Result<Child> {
+        let file = open_log(log, what)?;
+        Ok(die_with_launcher(command)
+            .stdout(file.try_clone()?)
+            .stderr(file)
+            .spawn()?)
+    }
+
+    /// Restarts it when it died and its backoff is over.
+    fn tend(&mut self, now: Instant, on_report: &mut dyn FnMut(Report<'_>)) -> crate::Result<()> {
+        if self.gave_up {
+            return Ok(());
+        }
+        if let Some(at) = self.restart_at {
+            if now >= at {
+                self.restart_at = None;
+                self.recent.push_back(now);
+                self.child = Self::spawn(&mut self.command, &self.log, self.what)?;
+            }
+            return Ok(());
+        }
+        let Some(status) = self.child.try_wait()? else {
+            return Ok(());
+        };
+        match self.policy.next(&mut self.recent, now) {
+            Some(wait) => {
+                on_report(Report::Notice(&format!(
+                    "the {} exited ({status}); restarting it in {:.1} s (see {})",
+                    self.what,
+                    wait.as_secs_f64(),
+                    self.log.display()
+                )));
+                self.restart_at = Some(now + wait);
+            }
+            None => {
+                on_report(Report::Notice(&format!(
+                    "the {} exited ({status}) {} times within {} s; it is not restarted again (see {})",
+                    self.what,
+                    self.policy.max_in_window + 1,
+                    self.policy.window.as_secs(),
+                    self.log.display()
+                )));
+                self.gave_up = true;
+            }
+        }
+        Ok(())
+    }
+
+    /// SIGTERM, a moment to leave, then SIGKILL.
+    pub(crate) fn stop(&mut self) -> crate::Result<()> {
+        if self.child.try_wait()?.is_none() {
+            terminate(&self.child);
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while self.child.try_wait()?.is_none() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+        Ok(())
+    }
 }
 
 /// Sends SIGTERM: the learner writes its final checkpoint and exits.
@@ -216,7 +338,22 @@ pub fn run_processes(
     };
     // Both binaries are found before anything starts.
     let learner_bin = sibling_binary("learner")?;
-    let mut team = Team::start(actor_bin, dir, options)?;
+    let mut gateway = match options.listen {
+        Some(listen) => Some(Supervised::start(
+            gateway_command(dir, options.run_id, listen, options.actors)?,
+            dir.join("gateway.log"),
+            "gateway",
+            options.restarts,
+        )?),
+        None => None,
+    };
+    let mut team = Team::start(
+        actor_bin,
+        dir,
+        options.run_id,
+        0..options.actors as u32,
+        options.restarts,
+    )?;
     let mut learner = spawn_learner(&learner_bin, dir, options)?;
     // The learner's stdout: progress objects for the caller, anything else passed through.
     let (lines_tx, lines) = std::sync::mpsc::channel::<String>();
@@ -263,8 +400,12 @@ pub fn run_processes(
         }
         let now = Instant::now();
         team.tend(now, &mut on_report)?;
-        // No actor left: the learner would wait for work that never comes.
-        if let Some(failed) = team.all_gone() {
+        if let Some(g) = &mut gateway {
+            g.tend(now, &mut on_report)?;
+        }
+        // No actor left: the learner would wait for work that never comes (unless other
+        // hosts may still join).
+        if let Some(failed) = team.all_gone().filter(|_| options.listen.is_none()) {
             let since = *all_gone_since.get_or_insert(now);
             if !failed.is_empty() || since.elapsed() > ALL_ACTORS_GONE_GRACE {
                 stop_learner(&mut learner)?;
@@ -291,6 +432,9 @@ pub fn run_processes(
     } else {
         Duration::ZERO
     })?;
+    if let Some(g) = &mut gateway {
+        g.stop()?;
+    }
     protocol::transport::iceoryx::remove_run_files(options.run_id);
     Ok(ProcessReport {
         learner: learner_status,
@@ -343,7 +487,7 @@ fn stop_learner(learner: &mut Child) -> crate::Result<()> {
 }
 
 /// The actor processes of a run, restarted by the restart policy when they die.
-struct Team<'a> {
+pub(crate) struct Team<'a> {
     bin: PathBuf,
     dir: &'a Path,
     run_id: &'a str,
@@ -355,13 +499,21 @@ struct Team<'a> {
 }
 
 impl<'a> Team<'a> {
-    fn start(bin: PathBuf, dir: &'a Path, options: &ProcessOptions<'a>) -> crate::Result<Self> {
+    /// Actors `ids` of run `run_id` (its iceoryx2 id on this host), configured by
+    /// `dir/config.toml`.
+    pub(crate) fn start(
+        bin: PathBuf,
+        dir: &'a Path,
+        run_id: &'a str,
+        ids: std::ops::Range<u32>,
+        policy: RestartPolicy,
+    ) -> crate::Result<Self> {
         let config = dir.join("config.toml");
-        let actors: Vec<ActorProcess> = (0..options.actors as u32)
+        let actors: Vec<ActorProcess> = ids
             .map(|id| {
                 Ok(ActorProcess {
                     id,
-                    child: spawn_actor(&bin, options.run_id, id, &config, dir)?,
+                    child: spawn_actor(&bin, run_id, id, &config, dir)?,
                     recent: std::collections::VecDeque::new(),
                     restart_at: None,
                     finished: false,
@@ -373,8 +525,8 @@ impl<'a> Team<'a> {
         Ok(Self {
             bin,
             dir,
-            run_id: options.run_id,
-            policy: options.restarts,
+            run_id,
+            policy,
             actors,
             restarts: 0,
             pids,
@@ -383,7 +535,11 @@ impl<'a> Team<'a> {
 
     /// Starts the actors whose restart is due and notices those that died: a restart is
     /// scheduled after the policy's backoff, or the actor is given up.
-    fn tend(&mut self, now: Instant, on_report: &mut dyn FnMut(Report<'_>)) -> crate::Result<()> {
+    pub(crate) fn tend(
+        &mut self,
+        now: Instant,
+        on_report: &mut dyn FnMut(Report<'_>),
+    ) -> crate::Result<()> {
         let config = self.dir.join("config.toml");
         let policy = self.policy;
         for a in &mut self.actors {
@@ -437,7 +593,7 @@ impl<'a> Team<'a> {
     }
 
     /// When no actor is left: why those given up were (empty if all exited on their own).
-    fn all_gone(&self) -> Option<Vec<&str>> {
+    pub(crate) fn all_gone(&self) -> Option<Vec<&str>> {
         self.actors.iter().all(|a| a.finished).then(|| {
             self.actors
                 .iter()
@@ -447,7 +603,7 @@ impl<'a> Team<'a> {
     }
 
     /// Gives the actors up to `grace` to leave, then kills those still there.
-    fn finish(&mut self, grace: Duration) -> crate::Result<()> {
+    pub(crate) fn finish(&mut self, grace: Duration) -> crate::Result<()> {
         let deadline = Instant::now() + grace;
         for a in &mut self.actors {
             while a.child.try_wait()?.is_none() && Instant::now() < deadline {

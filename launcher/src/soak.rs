@@ -294,6 +294,7 @@ pub fn soak(options: &SoakOptions, stop: &AtomicBool) -> crate::Result<SoakRepor
             iterations: config.run.iterations,
             resume,
             restarts,
+            listen: None,
         };
         let report = match run_processes(&hit, &process_options, stop, |r| match r {
             Report::Progress(p) => progress.store(p.iteration + 1, Ordering::Relaxed),

@@ -21,6 +21,7 @@ pub mod draw;
 pub mod network;
 pub mod seeding;
 mod spec;
+pub mod token;
 pub mod transport;
 pub mod wire;
 

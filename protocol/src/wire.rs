@@ -1,6 +1,8 @@
 //! The wire protocol's payloads (version [`PROTOCOL_VERSION`]): the `#[repr(C)]` headers
 //! and messages every transport of this project carries, with their iceoryx2 type names.
 //! `docs/wire-protocol.md` gives each field's type and offset; a test holds the two together.
+//! Every message is plain old data without padding (`bytemuck::Pod`), so that a relay to
+//! another host (the `gateway` crate) carries its bytes as they are.
 
 use iceoryx2::prelude::*;
 
@@ -12,7 +14,9 @@ use crate::transport::{TransportError, WorkItem, WorkReply};
 pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The header of a weights message: `n_candidates` parameter vectors of `n_params` floats.
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(
+    Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("CopsWeightsHeader")]
 #[repr(C)]
 pub struct WeightsHeader {
@@ -37,7 +41,9 @@ pub(crate) enum Array {
 }
 
 /// The header of a trajectory batch; arrays start at the word offsets in `offsets`.
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(
+    Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("CopsBatchHeader")]
 #[repr(C)]
 pub struct BatchHeader {
@@ -63,7 +69,7 @@ pub const MAX_ENV_ID: usize = 64;
 pub const MAX_ENV_OPTIONS: usize = 192;
 
 /// An actor announces its environment.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("CopsSpec")]
 #[repr(C)]
 pub struct SpecMessage {
@@ -149,7 +155,9 @@ pub const DESCRIPTION_CLOSED: u32 = 1;
 
 /// The header of the run description (its payload: the description as TOML text, or the
 /// reason the run closed).
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(
+    Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("CopsDescriptionHeader")]
 #[repr(C)]
 pub struct DescriptionHeader {
@@ -161,7 +169,9 @@ pub struct DescriptionHeader {
 }
 
 /// An actor asks for work.
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(
+    Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("CopsWorkRequest")]
 #[repr(C)]
 pub struct WorkRequestMessage {
@@ -179,7 +189,9 @@ pub const ANSWER_SHUTDOWN: u32 = 2;
 pub const ALL_ACTORS: u32 = u32::MAX;
 
 /// The learner answers one actor.
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(
+    Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("CopsWorkAnswer")]
 #[repr(C)]
 pub struct WorkAnswerMessage {

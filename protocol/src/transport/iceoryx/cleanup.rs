@@ -4,12 +4,12 @@ use super::*;
 
 /// How often a process looks at which nodes of its run are alive: the learner to re-queue
 /// the slots of an actor that died, an actor to notice that its learner is gone.
-pub(super) const CENSUS_INTERVAL: Duration = Duration::from_millis(250);
+pub const CENSUS_INTERVAL: Duration = Duration::from_millis(250);
 
 /// The names of the run's live nodes (`learner`, `actor_N`), or `None` if iceoryx2 could
 /// not list them. Dead nodes' resources are removed on the way: a dead subscriber would
 /// otherwise hold its publishers' memory (pitfall P1).
-pub(super) fn live_nodes(node: &Node<ipc::Service>) -> Option<Vec<String>> {
+pub fn live_nodes(node: &Node<ipc::Service>) -> Option<Vec<String>> {
     let mut names = Vec::new();
     let mut dead = false;
     Node::<ipc::Service>::list(node.config(), |state| {

@@ -1,0 +1,196 @@
+//! `launcher join`: this host's actors for a run whose learner is on another host.
+//!
+//! It starts `gateway join` (which connects to the learner's gateway, presents the run
+//! token, and gets this host's actor ids and the run's config), then the actors, and
+//! supervises them as a local run does: a dead actor is restarted; when the gateway dies the
+//! actors stop (its node stands in for the learner), and so does this command, non-zero.
+//! When the run ends the actors are told so and leave; then the gateway is stopped.
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use crate::error::{Result, Stopped};
+use crate::processes::{Report, RestartPolicy, Team, sibling_binary};
+
+/// `launcher join`'s flags.
+#[derive(Clone, Debug, clap::Args)]
+pub struct JoinArgs {
+    /// The learner's gateway, as its launcher printed it: tcp/HOST:PORT.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: String,
+    /// The run's id, as its launcher printed it.
+    #[arg(long, value_name = "ID")]
+    pub run_id: String,
+    /// Actor processes on this host.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub actors: u32,
+    /// A file holding the run's token [default: the token in $COPS_RUN_TOKEN].
+    #[arg(long, value_name = "FILE")]
+    pub token_file: Option<PathBuf>,
+    /// A user's own actor binary, called with `--run-id ID --actor-id N --config FILE`.
+    #[arg(long, value_name = "PATH")]
+    pub actor_cmd: Option<PathBuf>,
+    /// Where this host's logs and the run's config go [default: runs/join__<run id>__<time>].
+    #[arg(long, value_name = "DIR")]
+    pub run_dir: Option<PathBuf>,
+    /// The iceoryx2 run id on this host [default: --run-id]. Only for two "hosts" sharing
+    /// one machine's shared memory (tests without a mount namespace).
+    #[arg(long, value_name = "ID", hide = true)]
+    pub local_id: Option<String>,
+}
+
+/// How long the gateway may take to connect and join.
+const JOIN_TIMEOUT: Duration = Duration::from_secs(30);
+const POLL: Duration = Duration::from_millis(200);
+
+/// Runs this host's share of the run until the run ends (Ok), the learner's host is gone
+/// or refuses this one (an error), or Ctrl-C.
+pub fn join(args: &JoinArgs, stop: &AtomicBool) -> Result<()> {
+    let dir = args.run_dir.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(format!(
+            "join__{}__{}",
+            args.run_id,
+            chrono::Local::now().format("%Y%m%d-%H%M%S")
+        ))
+    });
+    std::fs::create_dir_all(&dir)
+        .map_err(|e| crate::Error::failed(format!("{}: {e}", dir.display())))?;
+    let actor_bin = match &args.actor_cmd {
+        Some(cmd) => cmd.clone(),
+        None => sibling_binary("actor")?,
+    };
+    let local_id = args.local_id.clone().unwrap_or_else(|| args.run_id.clone());
+    let mut command = Command::new(sibling_binary("gateway")?);
+    command
+        .arg("join")
+        .args(["--run-id", &args.run_id, "--connect", &args.connect])
+        .args([
+            "--actors",
+            &args.actors.to_string(),
+            "--local-id",
+            &local_id,
+        ])
+        .arg("--config-out")
+        .arg(dir.join("config.toml"));
+    if let Some(file) = &args.token_file {
+        command.arg("--token-file").arg(file);
+    }
+    let log = dir.join("gateway.log");
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log)?;
+    let mut gateway = command.stdout(Stdio::piped()).stderr(file).spawn()?;
+    let first = match wait_joined(&mut gateway, stop)? {
+        Some(first) => first,
+        None => {
+            let _ = gateway.kill();
+            let _ = gateway.wait();
+            let why = last_line(&log).unwrap_or_else(|| "it exited".into());
+            crate::fail!("could not join run {}: {why}", args.run_id);
+        }
+    };
+    let ids = first..first + args.actors;
+    protocol::say!(
+        "joined run {} at {}: actors {}..{} on this host (logs in {})",
+        args.run_id,
+        args.connect,
+        ids.start,
+        ids.end - 1,
+        dir.display()
+    );
+    let mut team = Team::start(actor_bin, &dir, &local_id, ids, RestartPolicy::default())?;
+    let mut notice = |r: Report<'_>| {
+        if let Report::Notice(line) | Report::Line(line) = r {
+            protocol::tell!("{line}");
+        }
+    };
+    let outcome = loop {
+        std::thread::sleep(POLL);
+        if stop.load(Ordering::Relaxed) {
+            break Err(Stopped { done: None }.into());
+        }
+        if let Some(status) = gateway.try_wait()? {
+            let why = last_line(&log).unwrap_or_else(|| status.to_string());
+            break Err(crate::Error::failed(format!(
+                "this host's gateway exited ({status}): {why}"
+            )));
+        }
+        team.tend(Instant::now(), &mut notice)?;
+        if let Some(failed) = team.all_gone() {
+            break if failed.is_empty() {
+                Ok(())
+            } else {
+                Err(crate::Error::failed(failed.join("; ")))
+            };
+        }
+    };
+    team.finish(if outcome.is_ok() {
+        Duration::from_secs(10)
+    } else {
+        Duration::ZERO
+    })?;
+    // SAFETY: kill(2) on the child we spawned and have not reaped.
+    unsafe {
+        libc::kill(gateway.id() as libc::pid_t, libc::SIGTERM);
+    }
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while gateway.try_wait()?.is_none() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = gateway.kill();
+    let _ = gateway.wait();
+    protocol::transport::iceoryx::remove_run_files(&local_id);
+    if outcome.is_ok() {
+        protocol::say!("run {} is over for this host", args.run_id);
+    }
+    outcome
+}
+
+/// The gateway's `{"first_actor_id":N}` line, or `None` once it exited or took too long.
+fn wait_joined(gateway: &mut std::process::Child, stop: &AtomicBool) -> Result<Option<u32>> {
+    let stdout = gateway.stdout.take().expect("stdout is piped");
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(|l| l.ok()) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let deadline = Instant::now() + JOIN_TIMEOUT;
+    while Instant::now() < deadline && !stop.load(Ordering::Relaxed) {
+        match rx.recv_timeout(POLL) {
+            Ok(line) => {
+                #[derive(serde::Deserialize)]
+                struct Joined {
+                    first_actor_id: u32,
+                }
+                if let Ok(j) = serde_json::from_str::<Joined>(&line) {
+                    return Ok(Some(j.first_actor_id));
+                }
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                // Its stdout closed: it exited, or is about to.
+                let _ = gateway.wait();
+                return Ok(None);
+            }
+        }
+        if gateway.try_wait()?.is_some() {
+            return Ok(None);
+        }
+    }
+    Ok(None)
+}
+
+fn last_line(path: &std::path::Path) -> Option<String> {
+    let text = std::fs::read_to_string(path).ok()?;
+    text.lines()
+        .rev()
+        .find(|l| !l.trim().is_empty())
+        .map(|l| l.trim_start_matches("error: ").to_string())
+}

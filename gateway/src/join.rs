@@ -9,13 +9,16 @@
 //!   holds a liveliness token for every local actor whose node is alive: the learner's host
 //!   sees an actor, or this whole host, vanish when its token does.
 //!
-//! It ends with an error when the learner's host has been gone for [`LEARNER_GRACE`]
-//! (a gateway there that restarts within it is survived), and on SIGTERM.
+//! It ends with an error when the learner's host has been gone for [`LEARNER_GRACE`], and on
+//! SIGTERM. A gateway there that restarts within it is survived: the learner saw this host's
+//! actors vanish with the old gateway's stand-in nodes and forgot what it owed them, so when
+//! the learner's host is back this one fetches the newest weights again and repeats the
+//! work request of every actor still waiting for its answer.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc;
+use std::sync::{Mutex, mpsc};
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -52,6 +55,14 @@ pub struct JoinOptions {
     /// Where the run's config.toml is written for the local actors.
     pub config_out: PathBuf,
     pub limits: Limits,
+}
+
+/// The work requests sent for actors that have no answer yet, and whether to send them again
+/// (the learner's host came back).
+#[derive(Default)]
+struct Pending {
+    requests: Mutex<HashMap<u32, Vec<u8>>>,
+    resend: AtomicBool,
 }
 
 enum Incoming {
@@ -106,13 +117,14 @@ pub fn join(o: &JoinOptions, stop: &AtomicBool, joined: impl FnOnce(u32)) -> Res
     };
     // What the run already said, for actors that start now.
     fetch_latest(&session, &keys, &tx)?;
-    drop(tx);
     joined(first);
 
     let quit = AtomicBool::new(false);
+    let pending = Pending::default();
     let result = std::thread::scope(|scope| {
-        let out = scope.spawn(|| relay_out(o, &session, &keys, stop, &quit));
-        let inward = relay_in(o, rx, &mine, stop, &out);
+        let out = scope.spawn(|| relay_out(o, &session, &keys, &pending, stop, &quit));
+        let back = || fetch_latest(&session, &keys, &tx);
+        let inward = relay_in(o, rx, &mine, &pending, back, stop, &out);
         quit.store(true, Ordering::Relaxed);
         let out = out.join().unwrap_or_else(|_| {
             Err(GatewayError::Transport(
@@ -191,6 +203,8 @@ fn relay_in(
     o: &JoinOptions,
     rx: mpsc::Receiver<Incoming>,
     mine: &std::ops::Range<u32>,
+    pending: &Pending,
+    back: impl Fn() -> Result<()>,
     stop: &AtomicBool,
     out: &std::thread::ScopedJoinHandle<'_, Result<()>>,
 ) -> Result<()> {
@@ -275,6 +289,13 @@ fn relay_in(
                     if a.actor_id != ALL_ACTORS && !mine.contains(&a.actor_id) {
                         return Ok(());
                     }
+                    let mut requests = pending.requests.lock().expect("not poisoned");
+                    if a.actor_id == ALL_ACTORS {
+                        requests.clear();
+                    } else {
+                        requests.remove(&a.actor_id);
+                    }
+                    drop(requests);
                     answers
                         .send_copy(a)
                         .map(|_| ())
@@ -283,6 +304,8 @@ fn relay_in(
             Incoming::LearnerUp => {
                 if learner_gone.take().is_some() {
                     tracing::warn!("the learner's host is back");
+                    back()?;
+                    pending.resend.store(true, Ordering::Relaxed);
                 }
                 continue;
             }
@@ -308,6 +331,7 @@ fn relay_out(
     o: &JoinOptions,
     session: &zenoh::Session,
     keys: &Keys,
+    pending: &Pending,
     stop: &AtomicBool,
     quit: &AtomicBool,
 ) -> Result<()> {
@@ -381,10 +405,25 @@ fn relay_out(
                 .map_err(zenoh_error("put"))?;
         }
         while let Some(s) = requests.receive().map_err(transport("receive"))? {
-            z_requests
-                .put(wire::bytes_of(&*s).to_vec())
-                .wait()
-                .map_err(zenoh_error("put"))?;
+            let bytes = wire::bytes_of(&*s).to_vec();
+            pending
+                .requests
+                .lock()
+                .expect("not poisoned")
+                .insert(s.actor_id, bytes.clone());
+            z_requests.put(bytes).wait().map_err(zenoh_error("put"))?;
+        }
+        if pending.resend.swap(false, Ordering::Relaxed) {
+            let again: Vec<Vec<u8>> = {
+                let requests = pending.requests.lock().expect("not poisoned");
+                let mut ids: Vec<&u32> = requests.keys().collect();
+                ids.sort_unstable();
+                ids.into_iter().map(|id| requests[id].clone()).collect()
+            };
+            tracing::info!("repeating {} unanswered work requests", again.len());
+            for bytes in again {
+                z_requests.put(bytes).wait().map_err(zenoh_error("put"))?;
+            }
         }
         while let Some(s) = batches.receive().map_err(transport("receive"))? {
             let bytes = wire::with_payload(s.user_header(), bytemuck::cast_slice(s.payload()));

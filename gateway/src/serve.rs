@@ -100,11 +100,6 @@ pub fn serve(o: &ServeOptions, stop: &AtomicBool) -> Result<()> {
         .wait()
         .map_err(|e| GatewayError::Usage(format!("--listen {}: {e}", o.listen)))?;
     tracing::info!("serving run {} on {}", o.run_id, o.listen);
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.learner())
-        .wait()
-        .map_err(zenoh_error("liveliness token"))?;
 
     let ids_file = {
         let mut name = o.token_file.as_os_str().to_owned();
@@ -195,6 +190,13 @@ pub fn serve(o: &ServeOptions, stop: &AtomicBool) -> Result<()> {
             .map_err(zenoh_error("liveliness subscriber"))?
     };
     drop(tx);
+    // Last: a host that sees this token (again, after a restart) finds every queryable and
+    // subscriber above in place when it asks for the latest weights and repeats its requests.
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.learner())
+        .wait()
+        .map_err(zenoh_error("liveliness token"))?;
 
     let quit = AtomicBool::new(false);
     let result = std::thread::scope(|scope| {

@@ -5,7 +5,8 @@
 //! iceoryx2 run id instead, and the test says so.
 //!
 //! The runs' deterministic metrics must be bit-identical to `--actors 0`; a killed remote
-//! host is replaced by a new one and the run still ends identical; a host without the run's
+//! host is replaced by a new one, a killed gateway on the learner's side is restarted, and
+//! the run still ends identical; a host without the run's
 //! token is refused with one line on both sides; neither host leaves a file of the run.
 
 use std::io::{BufRead, BufReader};
@@ -183,12 +184,18 @@ fn files_left(run_id: &str) -> Vec<PathBuf> {
     protocol::transport::iceoryx::run_files(run_id)
 }
 
-/// The pid of the gateway process serving `run_id` on the joining side.
+/// The pid of the gateway process of `run_id` on the joining side.
 fn remote_gateway_pid(run_id: &str) -> Option<i32> {
-    let out = Command::new("pgrep")
-        .args(["-f", &format!("gateway join --run-id {run_id} ")])
-        .output()
-        .ok()?;
+    pgrep(&format!("gateway join --run-id {run_id} "))
+}
+
+/// The pid of the gateway process of `run_id` on the learner's side.
+fn serving_gateway_pid(run_id: &str) -> Option<i32> {
+    pgrep(&format!("gateway serve --run-id {run_id} "))
+}
+
+fn pgrep(pattern: &str) -> Option<i32> {
+    let out = Command::new("pgrep").args(["-f", pattern]).output().ok()?;
     String::from_utf8_lossy(&out.stdout)
         .lines()
         .next()?
@@ -206,7 +213,7 @@ fn actors_on_another_host_give_the_same_metrics_and_a_killed_host_is_replaced() 
              second host uses another iceoryx2 run id instead"
         );
     }
-    for (env, iterations, kill) in [("fvrs-5-7-noise", 12, true), ("pocman", 4, false)] {
+    for (env, iterations, kill) in [("fvrs-5-7-noise", 16, true), ("pocman", 4, false)] {
         let scratch = ScratchDir::created("two-hosts", env);
         let want = reference(env, iterations, 3, &scratch.join("reference"));
         let host = learner_host(env, iterations, 3, &scratch.join("a"));
@@ -224,6 +231,12 @@ fn actors_on_another_host_give_the_same_metrics_and_a_killed_host_is_replaced() 
             assert!(stderr.contains("gateway exited"), "{stderr}");
             // A new host joins and the run goes on.
             b = join(&host, 2, &token, &scratch.join("b2"), isolated);
+            // Then the learner's own gateway dies: its launcher restarts it, the joined host
+            // finds it again, and the run goes on.
+            wait_for_rows(&host.dir.join("metrics.csv"), 8, Duration::from_secs(120));
+            let pid = serving_gateway_pid(&host.run_id).expect("the serving gateway runs");
+            // SAFETY: as above.
+            unsafe { libc::kill(pid, libc::SIGKILL) };
         }
         let (code, stderr) = finish(b, Duration::from_secs(300));
         assert_eq!(code, Some(0), "{env}: {stderr}");

@@ -49,6 +49,26 @@ const POLL: Duration = Duration::from_millis(200);
 /// Runs this host's share of the run until the run ends (Ok), the learner's host is gone
 /// or refuses this one (an error), or Ctrl-C.
 pub fn join(args: &JoinArgs, stop: &AtomicBool) -> Result<()> {
+    crate::launch::check_endpoint("--connect", &args.connect)?;
+    let plain = |id: &str| {
+        !id.is_empty()
+            && id
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    };
+    if !plain(&args.run_id) {
+        return Err(crate::config::ConfigError(format!(
+            "--run-id `{}`: expected letters, digits, `_` or `-`",
+            args.run_id
+        ))
+        .into());
+    }
+    if args.token_file.is_none() && std::env::var_os("COPS_RUN_TOKEN").is_none() {
+        return Err(crate::config::ConfigError(
+            "no run token: give --token-file FILE or set COPS_RUN_TOKEN".into(),
+        )
+        .into());
+    }
     let dir = args.run_dir.clone().unwrap_or_else(|| {
         PathBuf::from("runs").join(format!(
             "join__{}__{}",
@@ -193,4 +213,37 @@ fn last_line(path: &std::path::Path) -> Option<String> {
         .rev()
         .find(|l| !l.trim().is_empty())
         .map(|l| l.trim_start_matches("error: ").to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(connect: &str, run_id: &str) -> JoinArgs {
+        JoinArgs {
+            connect: connect.into(),
+            run_id: run_id.into(),
+            actors: 1,
+            token_file: Some(PathBuf::from("/nonexistent/token")),
+            actor_cmd: None,
+            run_dir: Some(std::env::temp_dir().join("cops-join-never-made")),
+            local_id: None,
+        }
+    }
+
+    #[test]
+    fn bad_join_flags_are_one_line_errors_before_anything_starts() {
+        let stop = AtomicBool::new(false);
+        for (a, flag) in [
+            (args("0.0.0.0:7447", "r1"), "--connect"),
+            (args("tcp/host", "r1"), "--connect"),
+            (args("tcp/h:7447", "r/1"), "--run-id"),
+        ] {
+            let e = join(&a, &stop).unwrap_err();
+            assert_eq!(e.exit_code(), 2, "{e}");
+            assert!(e.to_string().starts_with(flag), "{e}");
+        }
+        assert!(!std::env::temp_dir().join("cops-join-never-made").exists());
+        assert!(crate::launch::check_endpoint("--listen", "tcp/0.0.0.0:7447").is_ok());
+    }
 }

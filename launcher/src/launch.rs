@@ -195,6 +195,9 @@ fn prepare_new(cli: &LaunchArgs) -> Result<Prepared> {
     if let Some(cmd) = &cli.actor_cmd {
         check_actor_cmd(cmd)?;
     }
+    if let Some(listen) = &cli.listen {
+        check_endpoint("--listen", listen)?;
+    }
     let config = compose(&overrides)?;
     let dir = cli
         .run_dir
@@ -324,6 +327,22 @@ fn as_processes(run: &Prepared, reporter: &Reporter, stop: &AtomicBool) -> Resul
         report.actor_restarts
     );
     Ok(())
+}
+
+/// `--listen` must be `tcp/HOST:PORT` (the only transport the gateway is built with): found
+/// out before anything starts.
+pub fn check_endpoint(flag: &str, endpoint: &str) -> std::result::Result<(), ConfigError> {
+    let ok = endpoint
+        .strip_prefix("tcp/")
+        .and_then(|rest| rest.rsplit_once(':'))
+        .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError(format!(
+            "{flag} `{endpoint}`: expected tcp/HOST:PORT, e.g. tcp/0.0.0.0:7447"
+        )))
+    }
 }
 
 /// Makes (or keeps, on a resume) the run's token and tells the user how other hosts join.

@@ -201,7 +201,7 @@ pub fn serve(o: &ServeOptions, stop: &AtomicBool) -> Result<()> {
     let quit = AtomicBool::new(false);
     let result = std::thread::scope(|scope| {
         let out = scope.spawn(|| relay_out(o, &session, &keys, &latest, stop, &quit));
-        let inward = relay_in(o, rx, stop, &quit, &out);
+        let inward = relay_in(o, rx, &next_id, stop, &quit, &out);
         quit.store(true, Ordering::Relaxed);
         let out = out.join().unwrap_or_else(|_| {
             Err(GatewayError::Transport(
@@ -315,6 +315,7 @@ fn relay_out(
 fn relay_in(
     o: &ServeOptions,
     rx: mpsc::Receiver<Incoming>,
+    next_id: &AtomicU32,
     stop: &AtomicBool,
     quit: &AtomicBool,
     out: &std::thread::ScopedJoinHandle<'_, Result<()>>,
@@ -380,8 +381,20 @@ fn relay_in(
             Err(mpsc::RecvTimeoutError::Timeout) => continue,
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         };
+        // Only ids handed out to joined hosts speak for remote actors: a host cannot pose as
+        // a local actor (or one of another host's that is not yet assigned).
+        let remote = |id: u32| {
+            if id >= o.first_remote_id && id < next_id.load(Ordering::SeqCst) {
+                Ok(id)
+            } else {
+                Err(format!("actor id {id} was not given to any host"))
+            }
+        };
         let delivered = match message {
             Incoming::Batch(bytes) => match wire::batch(&bytes) {
+                Ok((header, _)) if remote(header.actor_id).is_err() => {
+                    remote(header.actor_id).map(|_| ())
+                }
                 Ok((header, words)) => relay_batch(
                     &batches,
                     header,
@@ -391,6 +404,7 @@ fn relay_in(
                 Err(why) => Err(why),
             },
             Incoming::Request(bytes) => wire::message::<WorkRequestMessage>(&bytes, "work request")
+                .and_then(|m| remote(m.actor_id).map(|_| m))
                 .and_then(|m| {
                     requests
                         .send_copy(m)
@@ -398,7 +412,9 @@ fn relay_in(
                         .map_err(|e| format!("{e:?}"))
                 }),
             Incoming::Spec(bytes) => {
-                match wire::message::<SpecMessage>(&bytes, "announcement") {
+                match wire::message::<SpecMessage>(&bytes, "announcement")
+                    .and_then(|m| remote(m.actor_id).map(|_| m))
+                {
                     Ok(m) => {
                         // The stand-in first: the learner must not find the actor gone
                         // between its announcement and its liveliness token.
@@ -408,10 +424,13 @@ fn relay_in(
                     Err(why) => Err(why),
                 }
             }
-            Incoming::ActorUp(id) => {
-                stand_in(id, &mut proxies)?;
-                continue;
-            }
+            Incoming::ActorUp(id) => match remote(id) {
+                Ok(id) => {
+                    stand_in(id, &mut proxies)?;
+                    continue;
+                }
+                Err(why) => Err(why),
+            },
             Incoming::ActorDown(id) => {
                 if proxies.remove(&id).is_some() {
                     tracing::info!("remote actor {id} is gone");
@@ -454,3 +473,41 @@ fn relay_batch(
 /// How long [`serve`]'s caller should give it to leave: its relays look at the stop flag
 /// every [`TICK`].
 pub const STOP_TIME: Duration = Duration::from_secs(2);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_join_is_refused_for_another_protocol_byte_order_or_size_and_ids_are_never_reused() {
+        let dir = std::env::temp_dir().join(format!("cops-admit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let ids = dir.join("token.ids");
+        let next = AtomicU32::new(2);
+        let ask = |version: u32, mark: u32, actors: u32| {
+            let r = JoinRequest {
+                protocol_version: version,
+                byte_order_mark: mark,
+                actors,
+            };
+            admit(&serde_json::to_vec(&r).unwrap(), &next, &ids, "config")
+        };
+        let e = ask(PROTOCOL_VERSION + 1, BYTE_ORDER_MARK, 1).unwrap_err();
+        assert!(e.contains("protocol version"), "{e}");
+        let e = ask(PROTOCOL_VERSION, BYTE_ORDER_MARK.swap_bytes(), 1).unwrap_err();
+        assert!(e.contains("byte order"), "{e}");
+        assert!(ask(PROTOCOL_VERSION, BYTE_ORDER_MARK, 0).is_err());
+        assert!(
+            admit(b"{not json", &next, &ids, "c")
+                .unwrap_err()
+                .contains("malformed")
+        );
+        let a = ask(PROTOCOL_VERSION, BYTE_ORDER_MARK, 3).unwrap();
+        let b = ask(PROTOCOL_VERSION, BYTE_ORDER_MARK, 2).unwrap();
+        assert_eq!((a.first_actor_id, b.first_actor_id), (2, 5));
+        assert_eq!(a.config, "config");
+        // A restarted gateway starts from the file.
+        assert_eq!(std::fs::read_to_string(&ids).unwrap().trim(), "7");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

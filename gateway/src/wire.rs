@@ -139,4 +139,23 @@ mod tests {
         let torn = with_payload(&BatchHeader::default(), &[0u8; 12]);
         assert!(batch(&torn).unwrap_err().contains("not a whole number"));
     }
+
+    proptest::proptest! {
+        /// Whatever arrives from another host, every parser answers Ok or Err, never panics,
+        /// and an Ok is consistent with the bytes it was given.
+        #[test]
+        fn any_bytes_are_parsed_or_refused(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..600)) {
+            if let Ok((h, n)) = weights(&bytes) {
+                proptest::prop_assert_eq!(n * 4 + std::mem::size_of::<WeightsHeader>(), bytes.len());
+                proptest::prop_assert_eq!(h.n_params * u64::from(h.n_candidates.max(1)), n as u64);
+            }
+            if let Ok((_, n)) = batch(&bytes) {
+                proptest::prop_assert_eq!(n * 8 + std::mem::size_of::<BatchHeader>(), bytes.len());
+            }
+            let _ = description(&bytes);
+            let _ = message::<WorkAnswerMessage>(&bytes, "answer");
+            let _ = message::<protocol::transport::iceoryx::SpecMessage>(&bytes, "spec");
+            let _ = payload_of::<BatchHeader>(&bytes);
+        }
+    }
 }

@@ -134,6 +134,9 @@ struct Prepared {
 /// `--resume DIR`: the run's own config (with `--iterations` as its new total) and
 /// `launch.toml` (with `--actors` and `--actor-cmd` over it).
 fn prepare_resume(cli: &LaunchArgs, dir: &Path) -> Result<Prepared> {
+    if let Some(listen) = &cli.listen {
+        check_endpoint("--listen", listen)?;
+    }
     let path = dir.join("config.toml");
     if !dir.is_dir() {
         return Err(ConfigError(format!("--resume {}: no such directory", dir.display())).into());

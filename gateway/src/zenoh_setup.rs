@@ -138,17 +138,7 @@ pub fn client_config(endpoint: &str, token: &str) -> Result<zenoh::Config> {
 
 /// Only TCP is built in: `tcp/HOST:PORT`.
 fn check_endpoint(endpoint: &str, flag: &str) -> Result<()> {
-    let ok = endpoint
-        .strip_prefix("tcp/")
-        .and_then(|rest| rest.rsplit_once(':'))
-        .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
-    if ok {
-        Ok(())
-    } else {
-        Err(GatewayError::Usage(format!(
-            "{flag} `{endpoint}`: expected tcp/HOST:PORT, e.g. tcp/0.0.0.0:7447"
-        )))
-    }
+    protocol::cli::check_tcp_endpoint(flag, endpoint).map_err(GatewayError::Usage)
 }
 
 /// How long a joining host waits for the learner's gateway to listen (both may be started

@@ -335,17 +335,7 @@ fn as_processes(run: &Prepared, reporter: &Reporter, stop: &AtomicBool) -> Resul
 /// `--listen` must be `tcp/HOST:PORT` (the only transport the gateway is built with): found
 /// out before anything starts.
 pub fn check_endpoint(flag: &str, endpoint: &str) -> std::result::Result<(), ConfigError> {
-    let ok = endpoint
-        .strip_prefix("tcp/")
-        .and_then(|rest| rest.rsplit_once(':'))
-        .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
-    if ok {
-        Ok(())
-    } else {
-        Err(ConfigError(format!(
-            "{flag} `{endpoint}`: expected tcp/HOST:PORT, e.g. tcp/0.0.0.0:7447"
-        )))
-    }
+    protocol::cli::check_tcp_endpoint(flag, endpoint).map_err(ConfigError)
 }
 
 /// Makes (or keeps, on a resume) the run's token and tells the user how other hosts join.

@@ -23,6 +23,22 @@ pub fn stop_flag() -> &'static AtomicBool {
     &STOP
 }
 
+/// Whether `endpoint` is `tcp/HOST:PORT` (the one form the gateways take); the error names
+/// `flag`.
+pub fn check_tcp_endpoint(flag: &str, endpoint: &str) -> Result<(), String> {
+    let ok = endpoint
+        .strip_prefix("tcp/")
+        .and_then(|rest| rest.rsplit_once(':'))
+        .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "{flag} `{endpoint}`: expected tcp/HOST:PORT, e.g. tcp/0.0.0.0:7447"
+        ))
+    }
+}
+
 /// `println!` that ignores a closed stdout: a pipe whose reader went away (`| head -1`) must
 /// not kill a process mid-run with a panic.
 #[macro_export]

@@ -193,6 +193,15 @@ impl Exploration {
         if bonus == Bonus::Ucb {
             targets.push(Target::Action);
         }
+        // FAC-CTS keys a row by its context and symbol packed into 64 bits (`Factor::learn`):
+        // at most 3 + 2 * 15 + 10 bits for the built-in envs.
+        let action_bits = (u64::BITS - (layout.row_actions as u64).leading_zeros()) as usize;
+        if config.model == ModelKind::FacCts && action_bits + 2 * depth + layout.obs_bits() > 64 {
+            return Err(format!(
+                "[exploration] depth = {depth}: too deep a FAC-CTS context for env `{}`",
+                spec.id
+            ));
+        }
         let share = config.node_budget.unwrap_or(DEFAULT_NODE_BUDGET) / targets.len();
         let mut factors = Vec::with_capacity(targets.len());
         for target in targets {
@@ -482,6 +491,10 @@ impl Factor {
         let mut context = Vec::with_capacity(self.tree.depth());
         let (mut contexts, mut symbols) = (Vec::new(), Vec::new());
         let mut distinct: Vec<(usize, i32)> = Vec::new();
+        let mut keys: Vec<u64> = Vec::new();
+        // The rows (by key) asked of the tree after the previous history, and the answers:
+        // valid while the tree has not learnt since.
+        let mut asked: Vec<(u64, f64)> = Vec::new();
         let empty = Row {
             filled: false,
             obs: 0,
@@ -508,28 +521,40 @@ impl Factor {
                 }
                 Target::Bit(j) => {
                     // The history's symbols of this tree (one per filled row, oldest first),
-                    // their contexts back to back.
+                    // their contexts back to back, and per row a key packing its context and
+                    // symbol (fixed fields, so equal keys are equal rows: no slice compares).
                     let width = self.tree.depth();
                     contexts.clear();
                     symbols.clear();
+                    keys.clear();
                     for r in (0..layout.rows).rev() {
                         let here = row(rows, r);
                         if !here.filled {
                             continue;
                         }
+                        let mut key = 0u64;
                         if layout.row_actions > 0 {
                             contexts.push(here.action);
+                            key = u64::from(here.action);
                         }
-                        contexts.extend((1..=depth).map(|d| {
+                        for d in 1..=depth {
                             let older = row(rows, r + d);
-                            if older.filled {
+                            let bit = if older.filled {
                                 layout.bit(older.obs, j)
                             } else {
                                 2
-                            }
-                        }));
-                        contexts.extend((0..j).rev().map(|b| layout.bit(here.obs, b)));
-                        symbols.push(layout.bit(here.obs, j));
+                            };
+                            contexts.push(bit);
+                            key = key << 2 | u64::from(bit);
+                        }
+                        for b in (0..j).rev() {
+                            let bit = layout.bit(here.obs, b);
+                            contexts.push(bit);
+                            key = key << 1 | u64::from(bit);
+                        }
+                        let x = layout.bit(here.obs, j);
+                        symbols.push(x);
+                        keys.push(key << 1 | u64::from(x));
                     }
                     // rho: every symbol under the tree as it was before this history; then
                     // the tree learns them all; rho': every symbol under the tree after.
@@ -537,26 +562,35 @@ impl Factor {
                     // probability raised to their count.
                     let context = |i: usize| &contexts[i * width..(i + 1) * width];
                     distinct.clear();
-                    for i in 0..symbols.len() {
-                        match distinct.iter_mut().find(|(k, _): &&mut (usize, i32)| {
-                            symbols[*k] == symbols[i] && context(*k) == context(i)
-                        }) {
+                    for (i, &key) in keys.iter().enumerate() {
+                        match distinct.iter_mut().find(|(k, _)| keys[*k] == key) {
                             Some((_, count)) => *count += 1,
                             None => distinct.push((i, 1)),
                         }
                     }
-                    let probability = |tree: &Cts| {
-                        let mut p = LogProduct::default();
-                        for &(i, count) in distinct.iter() {
-                            p.times(tree.prob(context(i), symbols[i]).powi(count));
-                        }
-                        p
-                    };
-                    let before = probability(&self.tree);
+                    // The tree before this history is the tree the previous step's rho' was
+                    // asked of, and consecutive histories share all rows but one or two: a
+                    // row asked then is not asked again (the same value, so bit for bit the
+                    // same products).
+                    let mut before = LogProduct::default();
+                    for &(i, count) in distinct.iter() {
+                        let p = match asked.iter().find(|(k, _)| *k == keys[i]) {
+                            Some(&(_, p)) => p,
+                            None => self.tree.prob(context(i), symbols[i]),
+                        };
+                        before.times(p.powi(count));
+                    }
                     for (i, &x) in symbols.iter().enumerate() {
                         self.tree.update(context(i), x);
                     }
-                    (before, probability(&self.tree))
+                    asked.clear();
+                    let mut after = LogProduct::default();
+                    for &(i, count) in distinct.iter() {
+                        let p = self.tree.prob(context(i), symbols[i]);
+                        asked.push((keys[i], p));
+                        after.times(p.powi(count));
+                    }
+                    (before, after)
                 }
             })
             .collect()

@@ -432,6 +432,28 @@ mod tests {
             (vec!["env.smell=manhattan"], "smell"),
             (vec!["network.kind=rnn"], "network.kind"),
             (vec!["kl_bound"], "SECTION.KEY=VALUE"),
+            (
+                vec!["algorithm.entropy_loss_bound_end=0.001"],
+                "algorithm.entropy_loss_decay_iterations",
+            ),
+            (
+                vec!["algorithm.entropy_loss_decay_iterations=100"],
+                "algorithm.entropy_loss_bound_end",
+            ),
+            (
+                vec![
+                    "algorithm.entropy_loss_bound_end=0",
+                    "algorithm.entropy_loss_decay_iterations=100",
+                ],
+                "algorithm.entropy_loss_bound_end",
+            ),
+            (
+                vec![
+                    "algorithm.entropy_loss_bound_end=0.001",
+                    "algorithm.entropy_loss_decay_iterations=0",
+                ],
+                "algorithm.entropy_loss_decay_iterations",
+            ),
         ];
         for (sets, needle) in cases {
             let o = Overrides {

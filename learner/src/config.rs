@@ -60,6 +60,8 @@ impl Algo {
                 "line_search",
                 "eta_floor",
                 "dual_start",
+                "entropy_loss_bound_end",
+                "entropy_loss_decay_iterations",
             ],
         }
     }
@@ -250,6 +252,13 @@ pub struct AlgorithmConfig {
     /// resolve as before.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub dual_start: Option<DualStart>,
+    /// kappa's schedule: from `entropy_loss_bound` at iteration 0 linearly to this at
+    /// iteration `entropy_loss_decay_iterations`, then constant. Absent (both): constant.
+    /// Not written when absent, so configs that never set it resolve as before.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub entropy_loss_bound_end: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub entropy_loss_decay_iterations: Option<u64>,
 }
 
 impl Default for AlgorithmConfig {
@@ -284,6 +293,8 @@ impl Default for AlgorithmConfig {
             theta_init_limit: None,
             discount_from: None,
             dual_start: None,
+            entropy_loss_bound_end: None,
+            entropy_loss_decay_iterations: None,
         }
     }
 }
@@ -339,6 +350,28 @@ impl AlgorithmConfig {
         })
     }
 
+    /// kappa at `iteration`, on its schedule.
+    pub fn entropy_loss_bound_at(&self, iteration: u64) -> f64 {
+        match (
+            self.entropy_loss_bound_end,
+            self.entropy_loss_decay_iterations,
+        ) {
+            (Some(end), Some(n)) => {
+                let done = iteration.min(n) as f64 / n as f64;
+                self.entropy_loss_bound + (end - self.entropy_loss_bound) * done
+            }
+            _ => self.entropy_loss_bound,
+        }
+    }
+
+    /// This config with kappa at its value for `iteration` (what an update reads).
+    pub fn at_iteration(&self, iteration: u64) -> Self {
+        Self {
+            entropy_loss_bound: self.entropy_loss_bound_at(iteration),
+            ..self.clone()
+        }
+    }
+
     pub fn validate(&self) -> Result<(), BadValue> {
         let fail = |key, expected| Err(BadValue { key, expected });
         if !(self.kl_bound.is_finite() && self.kl_bound > 0.0) {
@@ -346,6 +379,41 @@ impl AlgorithmConfig {
         }
         if self.entropy_loss_bound.is_nan() || self.entropy_loss_bound <= 0.0 {
             return fail("algorithm.entropy_loss_bound", "a positive number or inf");
+        }
+        match (
+            self.entropy_loss_bound_end,
+            self.entropy_loss_decay_iterations,
+        ) {
+            (None, None) => {}
+            (Some(end), Some(n)) => {
+                if !(end.is_finite() && end > 0.0) {
+                    return fail(
+                        "algorithm.entropy_loss_bound_end",
+                        "a finite positive number",
+                    );
+                }
+                if !self.entropy_loss_bound.is_finite() {
+                    return fail(
+                        "algorithm.entropy_loss_bound",
+                        "a finite number when entropy_loss_bound_end sets a schedule",
+                    );
+                }
+                if n == 0 {
+                    return fail("algorithm.entropy_loss_decay_iterations", "at least 1");
+                }
+            }
+            (Some(_), None) => {
+                return fail(
+                    "algorithm.entropy_loss_decay_iterations",
+                    "set with entropy_loss_bound_end (the iterations kappa takes to get there)",
+                );
+            }
+            (None, Some(_)) => {
+                return fail(
+                    "algorithm.entropy_loss_bound_end",
+                    "set with entropy_loss_decay_iterations (kappa's value at its end)",
+                );
+            }
         }
         if self.cg_iters == 0 {
             return fail("algorithm.cg_iters", "at least 1");
@@ -503,5 +571,37 @@ impl ActorsConfig {
             });
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kappa_follows_its_schedule_and_then_stays() {
+        let constant = AlgorithmConfig::default();
+        assert_eq!(constant.entropy_loss_bound_at(10_000), 0.005);
+        let scheduled = AlgorithmConfig {
+            entropy_loss_bound: 0.02,
+            entropy_loss_bound_end: Some(0.004),
+            entropy_loss_decay_iterations: Some(400),
+            ..AlgorithmConfig::default()
+        };
+        assert!(scheduled.validate().is_ok());
+        for (k, kappa) in [
+            (0, 0.02),
+            (100, 0.016),
+            (200, 0.012),
+            (400, 0.004),
+            (3000, 0.004),
+        ] {
+            let at = scheduled.at_iteration(k);
+            assert!((at.entropy_loss_bound - kappa).abs() < 1e-15, "{k}: {at:?}");
+            assert_eq!(at.kl_bound, scheduled.kl_bound);
+        }
+        // Absent, the schedule is not written: configs that never set it resolve as before.
+        let table = toml::Table::try_from(&constant).unwrap();
+        assert!(!table.contains_key("entropy_loss_bound_end"));
     }
 }

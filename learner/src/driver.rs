@@ -598,8 +598,9 @@ impl Learner {
                     )
                     .0
                 });
+                let config = self.config.at_iteration(iteration);
                 let (outcome, warm) =
-                    cops_cg::step_with(&mut input, &self.config, &entropies, *dual_warm, given_w);
+                    cops_cg::step_with(&mut input, &config, &entropies, *dual_warm, given_w);
                 if warm.0.is_finite() && warm.1.is_finite() {
                     *dual_warm = warm;
                 }

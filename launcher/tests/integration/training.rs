@@ -87,6 +87,8 @@ fn the_keys_an_algorithm_does_not_read_do_not_change_its_run() {
         "algorithm.line_search=\"eta\"",
         "algorithm.eta_floor=\"none\"",
         "algorithm.dual_start=\"cold\"",
+        "algorithm.entropy_loss_bound_end=0.05",
+        "algorithm.entropy_loss_decay_iterations=2",
     ];
     for algo in Algo::ALL {
         let unread = algo.unread_keys();
@@ -133,6 +135,29 @@ fn the_keys_an_algorithm_does_not_read_do_not_change_its_run() {
             1
         ))
     );
+}
+
+#[test]
+fn cops_reads_kappa_from_its_schedule_each_iteration() {
+    // kappa 0.001 -> 0.05 over 3 iterations against kappa fixed at 0.001: the first
+    // iteration is the fixed run's (the schedule starts there), the second is not.
+    let sets = [
+        "sampling.steps_per_iteration=1000",
+        "algorithm.entropy_loss_bound=0.001",
+    ];
+    let fixed = train(&config("fvrs-5-5-full", Algo::CopsCg, 2, 3, &sets), 1);
+    let mut scheduled_sets = sets.to_vec();
+    scheduled_sets.extend([
+        "algorithm.entropy_loss_bound_end=0.05",
+        "algorithm.entropy_loss_decay_iterations=3",
+    ]);
+    let scheduled = train(
+        &config("fvrs-5-5-full", Algo::CopsCg, 2, 3, &scheduled_sets),
+        1,
+    );
+    assert_eq!(text(&fixed[..1]), text(&scheduled[..1]));
+    assert_ne!(text(&fixed[1..2]), text(&scheduled[1..2]));
+    // The values on the way: the unit test in learner::config.
 }
 
 /// The always-East policy's discounted return on fvrs-5-5-full (reward 1 after 5 steps).

@@ -31,6 +31,9 @@ pub struct EvalReport {
     pub disc_return_mean: f64,
     pub disc_return_stderr: f64,
     pub ep_len_mean: f64,
+    /// The share of episodes that reached a terminal state before the horizon (on Pocman a
+    /// death or a cleared level; the rest were cut at the horizon).
+    pub terminated_share: f64,
 }
 
 /// A run directory's resolved config.
@@ -68,6 +71,8 @@ pub fn evaluate(
         disc_return_mean: disc.mean,
         disc_return_stderr: disc.stderr,
         ep_len_mean: results.iter().map(|e| f64::from(e.length)).sum::<f64>()
+            / results.len().max(1) as f64,
+        terminated_share: results.iter().filter(|e| e.terminated).count() as f64
             / results.len().max(1) as f64,
     })
 }

@@ -278,7 +278,7 @@ pub fn eval(run: PathBuf, episodes: usize, seed: u64, greedy: bool) -> Result<()
     };
     let r = crate::eval::evaluate(&run, episodes.max(1), seed, choice)?;
     protocol::say!(
-        "{} after {} iterations ({}), {} episodes{}: return {:.4} +- {:.4}, discounted {:.4} +- {:.4}, length {:.1}",
+        "{} after {} iterations ({}), {} episodes{}: return {:.4} +- {:.4}, discounted {:.4} +- {:.4}, length {:.1}, {:.1} % ended in a terminal state",
         r.env,
         r.iteration,
         r.checkpoint.display(),
@@ -288,7 +288,8 @@ pub fn eval(run: PathBuf, episodes: usize, seed: u64, greedy: bool) -> Result<()
         r.return_stderr,
         r.disc_return_mean,
         r.disc_return_stderr,
-        r.ep_len_mean
+        r.ep_len_mean,
+        100.0 * r.terminated_share
     );
     Ok(())
 }

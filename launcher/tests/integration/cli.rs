@@ -1141,7 +1141,9 @@ fn eval_and_plot_read_a_finished_run() {
     };
     let first = eval("300");
     assert!(
-        first.contains("after 5 iterations") && first.contains("300 episodes: return"),
+        first.contains("after 5 iterations")
+            && first.contains("300 episodes: return")
+            && first.contains("% ended in a terminal state"),
         "{first}"
     );
     assert_eq!(

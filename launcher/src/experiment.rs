@@ -39,7 +39,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 30] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 31] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -71,6 +71,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 30] = [
     (
         "figure-4.4",
         include_str!("../../configs/experiments/figure-4.4.toml"),
+    ),
+    (
+        "pocman-levers",
+        include_str!("../../configs/experiments/pocman-levers.toml"),
     ),
     (
         "explore-c",

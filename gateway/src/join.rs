@@ -29,7 +29,6 @@ use protocol::transport::iceoryx::{
 };
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
-use zenoh::sample::SampleKind;
 
 use crate::serve::{JoinAnswer, JoinRequest};
 use crate::wire::{self, BYTE_ORDER_MARK};
@@ -87,34 +86,17 @@ pub fn join(o: &JoinOptions, stop: &AtomicBool, joined: impl FnOnce(u32)) -> Res
     let mine = first..first.saturating_add(o.actors);
 
     let (tx, rx) = mpsc::channel::<Incoming>();
-    let forward = |key: String, wrap: fn(Vec<u8>) -> Incoming| {
-        let tx = tx.clone();
-        session
-            .declare_subscriber(key)
-            .callback(move |sample| {
-                let _ = tx.send(wrap(sample.payload().to_bytes().into_owned()));
-            })
-            .wait()
-            .map_err(zenoh_error("subscriber"))
-    };
+    let forward = |key, wrap| zenoh_setup::forward(&session, key, &tx, wrap);
     let _weights = forward(keys.weights(), Incoming::Weights)?;
     let _description = forward(keys.description(), Incoming::Description)?;
     let _answers = forward(keys.answers(), Incoming::Answer)?;
-    let _learner = {
-        let tx = tx.clone();
-        session
-            .liveliness()
-            .declare_subscriber(keys.learner())
-            .history(true)
-            .callback(move |sample| {
-                let _ = tx.send(match sample.kind() {
-                    SampleKind::Put => Incoming::LearnerUp,
-                    SampleKind::Delete => Incoming::LearnerDown,
-                });
-            })
-            .wait()
-            .map_err(zenoh_error("liveliness subscriber"))?
-    };
+    let _learner = zenoh_setup::watch(&session, keys.learner(), &tx, |_, up| {
+        Some(if up {
+            Incoming::LearnerUp
+        } else {
+            Incoming::LearnerDown
+        })
+    })?;
     // What the run already said, for actors that start now.
     fetch_latest(&session, &keys, &tx)?;
     joined(first);

@@ -31,7 +31,6 @@ use protocol::transport::iceoryx::{
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
-use zenoh::sample::SampleKind;
 
 use crate::wire::{self, BYTE_ORDER_MARK};
 use crate::zenoh_setup::{self, Keys};
@@ -159,36 +158,19 @@ pub fn serve(o: &ServeOptions, stop: &AtomicBool) -> Result<()> {
     };
 
     let (tx, rx) = mpsc::channel::<Incoming>();
-    let forward = |key: String, wrap: fn(Vec<u8>) -> Incoming| {
-        let tx = tx.clone();
-        session
-            .declare_subscriber(key)
-            .callback(move |sample| {
-                let _ = tx.send(wrap(sample.payload().to_bytes().into_owned()));
-            })
-            .wait()
-            .map_err(zenoh_error("subscriber"))
-    };
+    let forward = |key, wrap| zenoh_setup::forward(&session, key, &tx, wrap);
     let _batches = forward(keys.batches(), Incoming::Batch)?;
     let _requests = forward(keys.requests(), Incoming::Request)?;
     let _specs = forward(keys.specs(), Incoming::Spec)?;
-    let _actors = {
-        let tx = tx.clone();
-        session
-            .liveliness()
-            .declare_subscriber(keys.actors())
-            .history(true)
-            .callback(move |sample| {
-                if let Some(id) = Keys::actor_id(sample.key_expr().as_str()) {
-                    let _ = tx.send(match sample.kind() {
-                        SampleKind::Put => Incoming::ActorUp(id),
-                        SampleKind::Delete => Incoming::ActorDown(id),
-                    });
-                }
-            })
-            .wait()
-            .map_err(zenoh_error("liveliness subscriber"))?
-    };
+    let _actors = zenoh_setup::watch(&session, keys.actors(), &tx, |key, up| {
+        Keys::actor_id(key).map(|id| {
+            if up {
+                Incoming::ActorUp(id)
+            } else {
+                Incoming::ActorDown(id)
+            }
+        })
+    })?;
     drop(tx);
     // Last: a host that sees this token (again, after a restart) finds every queryable and
     // subscriber above in place when it asks for the latest weights and repeats its requests.

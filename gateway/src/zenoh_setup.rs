@@ -6,6 +6,8 @@ use std::net::ToSocketAddrs;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use zenoh::Wait;
+
 use crate::{GatewayError, Result};
 
 /// The Zenoh user every host of a run presents; the token is its password.
@@ -213,6 +215,47 @@ pub fn refusal_filter() -> tracing_subscriber::filter::Targets {
         "zenoh_transport::unicast::establishment::accept",
         tracing::Level::DEBUG,
     )
+}
+
+/// A subscriber on `key` that hands every payload, wrapped by `wrap`, to `tx` (the relay's
+/// one queue: Zenoh's callbacks run on its own threads).
+pub fn forward<T: Send + 'static>(
+    session: &zenoh::Session,
+    key: String,
+    tx: &std::sync::mpsc::Sender<T>,
+    wrap: fn(Vec<u8>) -> T,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let tx = tx.clone();
+    session
+        .declare_subscriber(key)
+        .callback(move |sample| {
+            let _ = tx.send(wrap(sample.payload().to_bytes().into_owned()));
+        })
+        .wait()
+        .map_err(crate::zenoh_error("subscriber"))
+}
+
+/// A liveliness subscriber on `key` (tokens already up included) that hands `tx` what
+/// `event` makes of each token's appearance (`true`) or disappearance, by its key.
+pub fn watch<T: Send + 'static>(
+    session: &zenoh::Session,
+    key: String,
+    tx: &std::sync::mpsc::Sender<T>,
+    event: impl Fn(&str, bool) -> Option<T> + Send + Sync + 'static,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let tx = tx.clone();
+    session
+        .liveliness()
+        .declare_subscriber(key)
+        .history(true)
+        .callback(move |sample| {
+            let up = sample.kind() == zenoh::sample::SampleKind::Put;
+            if let Some(e) = event(sample.key_expr().as_str(), up) {
+                let _ = tx.send(e);
+            }
+        })
+        .wait()
+        .map_err(crate::zenoh_error("liveliness subscriber"))
 }
 
 #[cfg(test)]

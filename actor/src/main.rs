@@ -293,19 +293,9 @@ fn horizon_text(horizon: u32) -> String {
 
 fn main() -> ExitCode {
     protocol::transport::iceoryx::quiet_logs();
-    let cli = match Cli::try_parse() {
+    let cli: Cli = match protocol::cli::parse_args() {
         Ok(cli) => cli,
-        Err(e) if !e.use_stderr() => {
-            // --help and --version.
-            let _ = e.print();
-            return ExitCode::SUCCESS;
-        }
-        Err(e) => {
-            // clap's own message, on one line: the first line names the flag at fault.
-            let text = e.render().to_string();
-            protocol::tell!("{}", protocol::cli::one_line_error(&text));
-            return ExitCode::from(2);
-        }
+        Err(code) => return code,
     };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

@@ -140,16 +140,9 @@ fn main() -> ExitCode {
         .init();
     protocol::transport::iceoryx::quiet_logs();
     protocol::cli::stop_on_signals();
-    let cli = match Cli::try_parse() {
+    let cli: Cli = match protocol::cli::parse_args() {
         Ok(cli) => cli,
-        Err(e) if !e.use_stderr() => {
-            let _ = e.print();
-            return ExitCode::SUCCESS;
-        }
-        Err(e) => {
-            protocol::tell!("{}", protocol::cli::one_line_error(&e.render().to_string()));
-            return ExitCode::from(2);
-        }
+        Err(code) => return code,
     };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

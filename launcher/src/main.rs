@@ -141,19 +141,9 @@ fn main() -> ExitCode {
         .init();
     // Children in the same terminal get the signal too; the launcher outlives them to clean up.
     let _ = ctrlc::set_handler(|| STOP.store(true, Ordering::Relaxed));
-    let cli = match Cli::try_parse() {
+    let cli: Cli = match protocol::cli::parse_args() {
         Ok(cli) => cli,
-        Err(e) if !e.use_stderr() => {
-            // --help and --version.
-            let _ = e.print();
-            return ExitCode::SUCCESS;
-        }
-        Err(e) => {
-            // clap's own message, on one line: the first line names the flag at fault.
-            let text = e.render().to_string();
-            protocol::tell!("{}", protocol::cli::one_line_error(&text));
-            return ExitCode::from(2);
-        }
+        Err(code) => return code,
     };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

@@ -356,17 +356,9 @@ fn serve(
 
 fn main() -> ExitCode {
     protocol::transport::iceoryx::quiet_logs();
-    let cli = match Cli::try_parse() {
+    let cli: Cli = match protocol::cli::parse_args() {
         Ok(cli) => cli,
-        Err(e) if !e.use_stderr() => {
-            let _ = e.print();
-            return ExitCode::SUCCESS;
-        }
-        Err(e) => {
-            let text = e.render().to_string();
-            protocol::tell!("{}", protocol::cli::one_line_error(&text));
-            return ExitCode::from(2);
-        }
+        Err(code) => return code,
     };
     protocol::cli::stop_on_signals();
     start_logging(&cli);

@@ -74,6 +74,22 @@ pub fn one_line_error(rendered: &str) -> String {
     parts.join(" ")
 }
 
+/// A binary's arguments parsed, or how it exits without running: 0 after `--help` or
+/// `--version` (printed), 2 after a usage error (said on one line, naming the flag at fault).
+pub fn parse_args<C: clap::Parser>() -> Result<C, std::process::ExitCode> {
+    match C::try_parse() {
+        Ok(cli) => Ok(cli),
+        Err(e) if !e.use_stderr() => {
+            let _ = e.print();
+            Err(std::process::ExitCode::SUCCESS)
+        }
+        Err(e) => {
+            crate::tell!("{}", one_line_error(&e.render().to_string()));
+            Err(std::process::ExitCode::from(2))
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

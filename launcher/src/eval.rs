@@ -21,6 +21,7 @@ const EVAL_STREAM: u64 = 0x6576_616c;
 
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
+    pub run: PathBuf,
     pub checkpoint: PathBuf,
     pub iteration: u64,
     pub env: String,
@@ -34,6 +35,30 @@ pub struct EvalReport {
     /// The share of episodes that reached a terminal state before the horizon (on Pocman a
     /// death or a cleared level; the rest were cut at the horizon).
     pub terminated_share: f64,
+}
+
+/// One CSV line per report, after a header: what `launcher eval --csv` writes.
+pub fn csv(reports: &[EvalReport]) -> String {
+    let mut out = String::from(
+        "run,env,iteration,episodes,greedy,return_mean,return_stderr,disc_return_mean,disc_return_stderr,ep_len_mean,terminated_share\n",
+    );
+    for r in reports {
+        out.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{}\n",
+            crate::report::field(&r.run.display().to_string()),
+            crate::report::field(&r.env),
+            r.iteration,
+            r.episodes,
+            u8::from(r.greedy),
+            r.return_mean,
+            r.return_stderr,
+            r.disc_return_mean,
+            r.disc_return_stderr,
+            r.ep_len_mean,
+            r.terminated_share,
+        ));
+    }
+    out
 }
 
 /// A run directory's resolved config.
@@ -61,6 +86,7 @@ pub fn evaluate(
     let returns = MeanStderr::of(results.iter().map(|e| e.undiscounted_return));
     let disc = MeanStderr::of(results.iter().map(|e| e.discounted_return));
     Ok(EvalReport {
+        run: run_dir.to_path_buf(),
         checkpoint,
         iteration,
         env: config.env.id.clone(),

@@ -79,11 +79,11 @@ enum Tool {
     },
     /// The newest checkpoint's stochastic policy on fresh episodes: mean +- stderr (a
     /// sweep's finished run: its kept policy.safetensors); `--greedy`: its most probable
-    /// actions.
+    /// actions. Several runs: one line each, then mean +- std over the runs.
     Eval {
-        /// A run directory (its newest checkpoint, or its kept policy.safetensors).
-        #[arg(value_name = "RUN_DIR")]
-        run: PathBuf,
+        /// Run directories (each: its newest checkpoint, or its kept policy.safetensors).
+        #[arg(value_name = "RUN_DIR", required = true)]
+        runs: Vec<PathBuf>,
         #[arg(long, default_value_t = 1000)]
         episodes: usize,
         /// Seeds the evaluation episodes (streams no training run uses).
@@ -92,6 +92,9 @@ enum Tool {
         /// Take the most probable action instead of sampling one (the first of equals).
         #[arg(long)]
         greedy: bool,
+        /// Also write one CSV line per run to FILE (replaced if it exists).
+        #[arg(long, value_name = "FILE")]
+        csv: Option<PathBuf>,
     },
 }
 
@@ -114,11 +117,12 @@ fn tool(tool: Tool) -> launcher::Result<()> {
         Tool::Join(args) => launcher::join::join(&args, &STOP),
         Tool::Verify { runs, iterations } => tools::verify(runs, iterations, &STOP),
         Tool::Eval {
-            run,
+            runs,
             episodes,
             seed,
             greedy,
-        } => tools::eval(run, episodes, seed, greedy),
+            csv,
+        } => tools::eval(&runs, episodes, seed, greedy, csv.as_deref()),
     }
 }
 

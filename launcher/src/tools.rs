@@ -269,28 +269,75 @@ pub fn verify(runs: Vec<PathBuf>, iterations: Option<u64>, stop: &AtomicBool) ->
     Ok(())
 }
 
-/// `launcher eval`: a run's policy on fresh episodes.
-pub fn eval(run: PathBuf, episodes: usize, seed: u64, greedy: bool) -> Result<()> {
+/// `launcher eval`: runs' policies on fresh episodes; with several runs, their spread.
+pub fn eval(
+    runs: &[PathBuf],
+    episodes: usize,
+    seed: u64,
+    greedy: bool,
+    csv: Option<&Path>,
+) -> Result<()> {
     let choice = if greedy {
         actor::rollout::ActionChoice::Greedy
     } else {
         actor::rollout::ActionChoice::Sample
     };
-    let r = crate::eval::evaluate(&run, episodes.max(1), seed, choice)?;
-    protocol::say!(
-        "{} after {} iterations ({}), {} episodes{}: return {:.4} +- {:.4}, discounted {:.4} +- {:.4}, length {:.1}, {:.1} % ended in a terminal state",
-        r.env,
-        r.iteration,
-        r.checkpoint.display(),
-        r.episodes,
-        if r.greedy { ", greedy" } else { "" },
-        r.return_mean,
-        r.return_stderr,
-        r.disc_return_mean,
-        r.disc_return_stderr,
-        r.ep_len_mean,
-        100.0 * r.terminated_share
-    );
+    // A file that cannot be written is named before any episode runs.
+    let unwritable =
+        |path: &Path, e: std::io::Error| ConfigError(format!("--csv {}: {e}", path.display()));
+    let mut out = csv
+        .map(|path| {
+            std::fs::File::create(path)
+                .map(|f| (path, f))
+                .map_err(|e| unwritable(path, e))
+        })
+        .transpose()?;
+    let mut reports = Vec::with_capacity(runs.len());
+    for run in runs {
+        let r = crate::eval::evaluate(run, episodes.max(1), seed, choice)?;
+        protocol::say!(
+            "{} after {} iterations ({}), {} episodes{}: return {:.4} +- {:.4}, discounted {:.4} +- {:.4}, length {:.1}, {:.1} % ended in a terminal state",
+            r.env,
+            r.iteration,
+            r.checkpoint.display(),
+            r.episodes,
+            if r.greedy { ", greedy" } else { "" },
+            r.return_mean,
+            r.return_stderr,
+            r.disc_return_mean,
+            r.disc_return_stderr,
+            r.ep_len_mean,
+            100.0 * r.terminated_share
+        );
+        reports.push(r);
+    }
+    if reports.len() > 1 {
+        let over = |f: fn(&crate::eval::EvalReport) -> f64| {
+            crate::stats::summarize(&reports.iter().map(f).collect::<Vec<_>>())
+        };
+        let (ret, disc, len, term) = (
+            over(|r| r.return_mean),
+            over(|r| r.disc_return_mean),
+            over(|r| r.ep_len_mean),
+            over(|r| r.terminated_share),
+        );
+        protocol::say!(
+            "over {} runs (mean +- std of the runs' means): return {:.2} +- {:.2}, discounted {:.2} +- {:.2}, length {:.1} +- {:.1}, {:.1} % ended in a terminal state",
+            ret.n,
+            ret.mean,
+            ret.std,
+            disc.mean,
+            disc.std,
+            len.mean,
+            len.std,
+            100.0 * term.mean
+        );
+    }
+    if let Some((path, file)) = &mut out {
+        use std::io::Write;
+        file.write_all(crate::eval::csv(&reports).as_bytes())
+            .map_err(|e| unwritable(path, e))?;
+    }
     Ok(())
 }
 

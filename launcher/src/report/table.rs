@@ -305,7 +305,7 @@ pub fn markdown(experiment: &Experiment, table: &Table, iterations: u64) -> Stri
 }
 
 /// A CSV field, quoted when it holds a comma or a quote (grid variants' names do).
-pub(super) fn field(text: &str) -> String {
+pub fn field(text: &str) -> String {
     if text.contains([',', '"', '\n']) {
         format!("\"{}\"", text.replace('"', "\"\""))
     } else {

@@ -862,6 +862,52 @@ fn reproduce_runs_a_tiny_experiment_into_a_table_and_figures() {
         said.contains("policy.safetensors") && said.contains("after 4 iterations"),
         "{said}"
     );
+    // Several runs: a line each, their spread, and a CSV line each; the same episodes give
+    // the same figures.
+    let other = dir.join("runs/fvrs-5-5-full__trpo__s1");
+    let csv_path = root.join("eval.csv");
+    let both = launcher(&[
+        "eval",
+        other.to_str().unwrap(),
+        run.to_str().unwrap(),
+        "--episodes",
+        "50",
+        "--csv",
+        csv_path.to_str().unwrap(),
+    ]);
+    assert!(both.status.success(), "{both:?}");
+    let said_both = String::from_utf8_lossy(&both.stdout);
+    assert_eq!(said_both.lines().count(), 3, "{said_both}");
+    assert_eq!(said_both.lines().nth(1), said.lines().next(), "{said_both}");
+    assert!(
+        said_both
+            .lines()
+            .nth(2)
+            .unwrap()
+            .starts_with("over 2 runs "),
+        "{said_both}"
+    );
+    let eval_csv = std::fs::read_to_string(&csv_path).unwrap();
+    let rows: Vec<Vec<&str>> = eval_csv.lines().map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 3, "{eval_csv}");
+    assert_eq!(rows[0][0], "run");
+    assert_eq!(rows[2][0], run.to_str().unwrap());
+    assert_eq!(
+        &rows[2][1..5],
+        &["fvrs-5-5-full", "4", "50", "0"],
+        "{eval_csv}"
+    );
+    // A CSV that cannot be written is named on one line before any episode runs.
+    let nowhere = root.join("no-such-dir/eval.csv");
+    assert_usage_error(
+        &launcher(&[
+            "eval",
+            run.to_str().unwrap(),
+            "--csv",
+            nowhere.to_str().unwrap(),
+        ]),
+        "--csv",
+    );
     // And `plot` reads its compressed metrics.
     let plots = root.join("plots");
     let plot = launcher(&[

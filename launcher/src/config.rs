@@ -454,6 +454,20 @@ mod tests {
                 ],
                 "algorithm.entropy_loss_decay_iterations",
             ),
+            (
+                vec!["algorithm.baseline=\"value\"", "algorithm.gae_lambda=1.5"],
+                "algorithm.gae_lambda",
+            ),
+            (vec!["algorithm.gae_lambda=0.95"], "baseline = \"none\""),
+            (
+                vec![
+                    "algorithm.baseline=\"linear\"",
+                    "algorithm.gae_lambda=0.95",
+                    "algorithm.discount_from=\"start\"",
+                ],
+                "discount_from",
+            ),
+            (vec!["algorithm.baseline=\"critic\""], "algorithm.baseline"),
         ];
         for (sets, needle) in cases {
             let o = Overrides {

@@ -7,6 +7,9 @@
 //! * `compatible`: the action-independent part of the compatible approximation,
 //!   `V_v(x) = p(x) . (J(x) v)`, with v fitted on the current batch by Adam (batch 32,
 //!   lr 1e-3, 4710 steps, L2 `baseline_l2`), warm-started from the previous v.
+//! * `value`: a value network of the policy's architecture (its own parameters, a linear
+//!   output and a bias), predicting with the fit of the previous batch, then fitted on this
+//!   batch's returns, standardised, by Adam (minibatches of 64, lr 1e-3, 5 epochs).
 
 use faer::linalg::solvers::Solve;
 use faer::{Mat, Side};
@@ -21,14 +24,32 @@ use crate::config::{BaselineFit, BaselineKind};
 #[derive(Clone, Debug, PartialEq)]
 pub enum Baseline {
     None,
-    Linear { coefficients: Option<Vec<f64>> },
-    Compatible { v: Vec<f64>, fit: BaselineFit },
+    Linear {
+        coefficients: Option<Vec<f64>>,
+    },
+    Compatible {
+        v: Vec<f64>,
+        fit: BaselineFit,
+    },
+    /// `params`: the value network's, then its bias; `None` before the first fit.
+    /// `scale`: the mean and std of the returns it was fitted to (it predicts
+    /// `mean + std * output`).
+    Value {
+        params: Option<Vec<f64>>,
+        scale: [f64; 2],
+    },
 }
 
 /// Adam settings of the compatible fit (thesis Appendix B).
 pub const ADAM_BATCH: usize = 32;
 pub const ADAM_LEARNING_RATE: f64 = 1e-3;
 pub const ADAM_STEPS: usize = 4710;
+
+/// Adam settings of the value network's fit (OpenAI baselines' TRPO: minibatches of 64,
+/// lr 1e-3, 5 epochs over the batch).
+pub const VALUE_BATCH: usize = 64;
+pub const VALUE_LEARNING_RATE: f64 = 1e-3;
+pub const VALUE_EPOCHS: usize = 5;
 
 impl Baseline {
     pub fn new(kind: BaselineKind, fit: BaselineFit, n_params: usize) -> Self {
@@ -38,6 +59,10 @@ impl Baseline {
             BaselineKind::Compatible => Self::Compatible {
                 v: vec![0.0; n_params],
                 fit,
+            },
+            BaselineKind::Value => Self::Value {
+                params: None,
+                scale: [0.0, 1.0],
             },
         }
     }
@@ -91,8 +116,89 @@ impl Baseline {
                     }
                 }
             }
+            Self::Value { params, scale } => {
+                let value_net = value_network(net);
+                let values = match params {
+                    None => vec![0.0; batch.len()],
+                    Some(p) => predict_value(&value_net, p, *scale, &batch.inputs),
+                };
+                let p = params.get_or_insert_with(|| {
+                    let mut p = value_net.init(rng);
+                    p.push(0.0);
+                    p
+                });
+                *scale = fit_value(&value_net, p, &batch.inputs, returns, rng);
+                values
+            }
         }
     }
+}
+
+/// The value network: the policy's architecture with two outputs, of which the first is
+/// the value (a network has at least two); its own parameters follow with a bias.
+pub(crate) fn value_network(policy: &Network) -> Network {
+    Network::new(policy.config(), policy.input_dim(), 2)
+        .expect("the policy's own architecture with two outputs is a valid network")
+}
+
+/// `mean + std * (output_0 + bias)` for every state of `inputs`.
+fn predict_value(net: &Network, params: &[f64], [mean, std]: [f64; 2], inputs: &[f32]) -> Vec<f64> {
+    let (weights, bias) = params.split_at(net.n_params());
+    let fwd = net.forward(weights, inputs);
+    fwd.logits()
+        .chunks_exact(2)
+        .map(|l| mean + std * (l[0] + bias[0]))
+        .collect()
+}
+
+/// Adam on the mean squared error against the standardised returns, in shuffled
+/// minibatches; returns the scale the fit used.
+fn fit_value(
+    net: &Network,
+    params: &mut [f64],
+    inputs: &[f32],
+    returns: &[f64],
+    rng: &mut StreamRng,
+) -> [f64; 2] {
+    let n = returns.len();
+    let d = net.input_dim();
+    let mean = returns.iter().sum::<f64>() / n as f64;
+    let var = returns.iter().map(|q| (q - mean) * (q - mean)).sum::<f64>() / n as f64;
+    // A batch of equal returns: any std fits; 1 keeps the network's outputs as they are.
+    let std = if var.sqrt() > 1e-8 { var.sqrt() } else { 1.0 };
+    let mut adam = Adam::new(params.len());
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut rows = Vec::with_capacity(VALUE_BATCH * d);
+    let mut cot = vec![0.0; VALUE_BATCH * 2];
+    let mut g = vec![0.0; params.len()];
+    for _ in 0..VALUE_EPOCHS {
+        // Fisher-Yates from the iteration's baseline stream.
+        for i in (1..n).rev() {
+            order.swap(i, rng.below(i as u32 + 1) as usize);
+        }
+        for picked in order.chunks(VALUE_BATCH) {
+            rows.clear();
+            for &i in picked {
+                rows.extend_from_slice(&inputs[i * d..(i + 1) * d]);
+            }
+            let (weights, bias) = params.split_at(net.n_params());
+            let mut fwd = net.forward(weights, &rows);
+            let m = picked.len();
+            let mut bias_grad = 0.0;
+            for (b, &i) in picked.iter().enumerate() {
+                let target = (returns[i] - mean) / std;
+                let residual = 2.0 * (fwd.logits()[2 * b] + bias[0] - target) / m as f64;
+                cot[2 * b] = residual;
+                cot[2 * b + 1] = 0.0;
+                bias_grad += residual;
+            }
+            let grad = fwd.vjp(&cot[..2 * m]);
+            g[..grad.len()].copy_from_slice(&grad);
+            g[grad.len()] = bias_grad;
+            adam.step(params, &g, -VALUE_LEARNING_RATE);
+        }
+    }
+    [mean, std]
 }
 
 impl Baseline {
@@ -106,6 +212,13 @@ impl Baseline {
                     out.vector("baseline.linear", c);
                 }
                 "linear"
+            }
+            Baseline::Value { params, scale } => {
+                if let Some(p) = params {
+                    out.vector("baseline.value", p);
+                }
+                out.vector("baseline.value_scale", scale);
+                "value"
             }
             Baseline::Compatible { v, fit } => {
                 out.vector("baseline.compatible_v", v);
@@ -132,6 +245,16 @@ impl Baseline {
                     BaselineFit::Previous
                 },
             },
+            "value" => {
+                let scale = input.required("baseline.value_scale")?;
+                let [mean, std] = scale[..] else {
+                    return Err(input.error("baseline.value_scale holds 2 values".to_string()));
+                };
+                Baseline::Value {
+                    params: input.vector("baseline.value")?,
+                    scale: [mean, std],
+                }
+            }
             other => return Err(input.error(format!("unknown baseline `{other}`"))),
         })
     }
@@ -269,6 +392,55 @@ mod tests {
         for (v, r) in second.iter().zip(&returns) {
             assert!((v - r).abs() < 1e-3, "{v} vs {r}");
         }
+    }
+
+    #[test]
+    fn the_value_network_lags_one_batch_then_predicts_the_returns() {
+        // Returns a nonlinear function of two binary features, on a large scale: the
+        // standardisation has to carry the scale, the network the shape.
+        let net = Network::new(&NetworkConfig::default(), 2, 3).unwrap();
+        let params = net.init(&mut stream_rng(3, &[]));
+        let n = 256;
+        let mut rng = stream_rng(4, &[]);
+        let inputs: Vec<f32> = (0..n * 2)
+            .map(|_| [-1.0, 1.0][rng.below(2) as usize])
+            .collect();
+        let batch = one_episode(&inputs, 2);
+        let returns: Vec<f64> = (0..n)
+            .map(|i| 300.0 + 100.0 * f64::from(inputs[2 * i] * inputs[2 * i + 1]))
+            .collect();
+        let mut b = Baseline::new(BaselineKind::Value, BaselineFit::Current, net.n_params());
+        let first = b.values(
+            &batch,
+            &returns,
+            &net,
+            &params,
+            0.0,
+            &mut stream_rng(5, &[]),
+        );
+        assert!(
+            first.iter().all(|&v| v == 0.0),
+            "no fit before the first batch"
+        );
+        let mut values = first;
+        for k in 0..20u64 {
+            values = b.values(
+                &batch,
+                &returns,
+                &net,
+                &params,
+                0.0,
+                &mut stream_rng(6 + k, &[]),
+            );
+        }
+        let error = values
+            .iter()
+            .zip(&returns)
+            .map(|(v, r)| (v - r) * (v - r))
+            .sum::<f64>()
+            / n as f64;
+        // The returns' variance is 100^2; the fit explains over 99 % of it.
+        assert!(error < 0.01 * 100.0 * 100.0, "mean squared error {error}");
     }
 
     #[test]

@@ -98,6 +98,24 @@ impl IterationBatch {
         q
     }
 
+    /// GAE (Schulman et al. 2016): `A_t = sum_k (gamma lambda)^k delta_{t+k}` within each
+    /// episode, `delta_t = r_t + gamma V_{t+1} - V_t`, with `V` after an episode's last step
+    /// 0 whether it terminated or was cut (the returns do not bootstrap either).
+    pub fn gae(&self, rewards: &[f64], values: &[f64], discount: f64, lambda: f64) -> Vec<f64> {
+        let mut advantages = vec![0.0; self.len()];
+        for e in 0..self.n_episodes() {
+            let steps = self.episode(e);
+            let (mut acc, mut next) = (0.0, 0.0);
+            for i in steps.rev() {
+                let delta = rewards[i] + discount * next - values[i];
+                acc = delta + discount * lambda * acc;
+                advantages[i] = acc;
+                next = values[i];
+            }
+        }
+        advantages
+    }
+
     /// `sum_{h >= t} gamma^h r_h` within each episode (h and t counted from the episode's
     /// start): the thesis' eq. 2.22 read literally, [`Self::discounted_returns`] times
     /// `gamma^t`. Summed as written, not as that product: the two round differently, and
@@ -227,6 +245,42 @@ mod tests {
         // The thesis' literal gamma^h: each episode's clock starts again at its first step.
         let from_start = batch.returns_discounted_from_start(&batch.rewards, 0.5);
         assert_eq!(from_start, [1.75, 0.75, 0.25, 1.5, 0.5]);
+    }
+
+    #[test]
+    fn gae_is_the_returns_minus_the_values_at_lambda_1_and_the_td_error_at_0() {
+        let b = slot(0, &[3, 2]);
+        let batch = IterationBatch::assemble(&[b.view()], None);
+        let rewards = [1.0, -2.0, 4.0, 0.5, 3.0];
+        let values = [0.3, -1.0, 2.0, 0.7, 1.5];
+        let gamma = 0.9;
+        let q = batch.discounted_returns(&rewards, gamma);
+        for (a, (q, v)) in batch
+            .gae(&rewards, &values, gamma, 1.0)
+            .iter()
+            .zip(q.iter().zip(&values))
+        {
+            assert!((a - (q - v)).abs() < 1e-12, "{a} vs {}", q - v);
+        }
+        // lambda 0: one-step TD errors, and no bootstrap past an episode's last step.
+        let td = batch.gae(&rewards, &values, gamma, 0.0);
+        let expected = [
+            1.0 + gamma * -1.0 - 0.3,
+            -2.0 + gamma * 2.0 + 1.0,
+            4.0 - 2.0,
+            0.5 + gamma * 1.5 - 0.7,
+            3.0 - 1.5,
+        ];
+        for (a, e) in td.iter().zip(expected) {
+            assert!((a - e).abs() < 1e-12, "{td:?} vs {expected:?}");
+        }
+        // In between: the recursion A_t = delta_t + gamma lambda A_{t+1} by hand.
+        let half = batch.gae(&rewards, &values, gamma, 0.5);
+        let a2 = expected[2];
+        let a1 = expected[1] + gamma * 0.5 * a2;
+        let a0 = expected[0] + gamma * 0.5 * a1;
+        assert!((half[0] - a0).abs() < 1e-12 && (half[1] - a1).abs() < 1e-12);
+        assert_eq!(half[4], expected[4]);
     }
 
     #[test]

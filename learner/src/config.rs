@@ -102,6 +102,8 @@ pub enum BaselineKind {
     None,
     Linear,
     Compatible,
+    /// A value network of the policy's architecture (docs/algorithms.md Section 2).
+    Value,
 }
 
 /// Which batch the compatible baseline is fitted on.
@@ -259,6 +261,11 @@ pub struct AlgorithmConfig {
     pub entropy_loss_bound_end: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub entropy_loss_decay_iterations: Option<u64>,
+    /// GAE's lambda: advantages `sum_k (gamma lambda)^k delta_{t+k}` from the baseline's
+    /// values. Absent: the returns minus the baseline (lambda = 1 without the recursion's
+    /// rounding). Not written when absent, so configs that never set it resolve as before.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gae_lambda: Option<f64>,
 }
 
 impl Default for AlgorithmConfig {
@@ -295,6 +302,7 @@ impl Default for AlgorithmConfig {
             dual_start: None,
             entropy_loss_bound_end: None,
             entropy_loss_decay_iterations: None,
+            gae_lambda: None,
         }
     }
 }
@@ -479,6 +487,24 @@ impl AlgorithmConfig {
         }
         if !(self.baseline_l2.is_finite() && self.baseline_l2 >= 0.0) {
             return fail("algorithm.baseline_l2", "a finite number >= 0");
+        }
+        if let Some(lambda) = self.gae_lambda {
+            if !(0.0..=1.0).contains(&lambda) {
+                return fail("algorithm.gae_lambda", "a number in [0, 1]");
+            }
+            // Without values GAE would only shorten the discount: say so instead.
+            if self.baseline == BaselineKind::None {
+                return fail(
+                    "algorithm.gae_lambda",
+                    "unset with baseline = \"none\" (GAE needs the baseline's values)",
+                );
+            }
+            if self.discount_from == Some(DiscountFrom::Start) {
+                return fail(
+                    "algorithm.gae_lambda",
+                    "unset with discount_from = \"start\" (GAE discounts from each step)",
+                );
+            }
         }
         Ok(())
     }

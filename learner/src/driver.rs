@@ -204,7 +204,11 @@ fn returns(
     entropies: &[f64],
     exploration: Option<&mut Exploration>,
     seconds: &mut f64,
-) -> (Vec<f64>, Option<crate::exploration::ExplorationMetrics>) {
+) -> (
+    Vec<f64>,
+    Vec<f64>,
+    Option<crate::exploration::ExplorationMetrics>,
+) {
     let mut rewards = batch.rewards.clone();
     if config.algo == Algo::TrpoEnt && config.entropy_in_reward {
         for (r, h) in rewards.iter_mut().zip(entropies) {
@@ -224,7 +228,7 @@ fn returns(
         DiscountFrom::Step => batch.discounted_returns(&rewards, spec.discount),
         DiscountFrom::Start => batch.returns_discounted_from_start(&rewards, spec.discount),
     };
-    (returns, metrics)
+    (rewards, returns, metrics)
 }
 
 /// Rounds to the f32 grid the weights message carries.
@@ -321,6 +325,11 @@ impl Learner {
                 .is_none_or(|c| c.len() == 2 * self.network.input_dim() + 4),
             (Baseline::Compatible { fit, .. }, Baseline::Compatible { v, fit: saved }) => {
                 v.len() == n && fit == saved
+            }
+            (Baseline::Value { .. }, Baseline::Value { params, scale }) => {
+                let value_params = crate::baseline::value_network(&self.network).n_params() + 1;
+                params.as_ref().is_none_or(|p| p.len() == value_params)
+                    && scale.iter().all(|v| v.is_finite())
             }
             _ => false,
         };
@@ -548,7 +557,7 @@ impl Learner {
 
         // Returns (with the entropy and exploration bonuses in the reward), baseline,
         // centring.
-        let (returns, exploration) = returns(
+        let (rewards, returns, exploration) = returns(
             &self.config,
             &self.spec,
             &batch,
@@ -565,7 +574,10 @@ impl Learner {
             self.config.baseline_l2,
             &mut baseline_rng,
         );
-        let mut advantages: Vec<f64> = returns.iter().zip(&values).map(|(q, b)| q - b).collect();
+        let mut advantages: Vec<f64> = match self.config.gae_lambda {
+            Some(lambda) => batch.gae(&rewards, &values, self.spec.discount, lambda),
+            None => returns.iter().zip(&values).map(|(q, b)| q - b).collect(),
+        };
         if self.config.center_adv {
             center(&mut advantages);
         }

@@ -339,23 +339,22 @@ fn a_run_resumed_from_a_checkpoint_continues_the_same_learning_curve() {
     for (algo, baseline) in [
         (Algo::CopsCg, "linear"),
         (Algo::CopsCg, "compatible"),
+        (Algo::Trpo, "value"),
         (Algo::Vpg, "none"),
         (Algo::Cem, "none"),
         (Algo::CmaEs, "none"),
     ] {
         let baseline_key = format!("algorithm.baseline=\"{baseline}\"");
-        let c = config(
-            "fvrs-5-5-noise",
-            algo,
-            8,
-            3,
-            &[
-                &baseline_key,
-                "sampling.steps_per_iteration=1500",
-                "checkpoint.every_iterations=3",
-                "checkpoint.keep=5",
-            ],
-        );
+        let mut sets = vec![
+            baseline_key.as_str(),
+            "sampling.steps_per_iteration=1500",
+            "checkpoint.every_iterations=3",
+            "checkpoint.keep=5",
+        ];
+        if baseline == "value" {
+            sets.push("algorithm.gae_lambda=0.95");
+        }
+        let c = config("fvrs-5-5-noise", algo, 8, 3, &sets);
         let whole = train(&c, 2);
         // The same run, then back to its checkpoint after iteration 3 as if the learner had
         // died in iteration 7: metrics.csv still holds rows the resumed run writes again.

@@ -265,7 +265,7 @@ mod tests {
         // lambda 0: one-step TD errors, and no bootstrap past an episode's last step.
         let td = batch.gae(&rewards, &values, gamma, 0.0);
         let expected = [
-            1.0 + gamma * -1.0 - 0.3,
+            1.0 - gamma - 0.3,
             -2.0 + gamma * 2.0 + 1.0,
             4.0 - 2.0,
             0.5 + gamma * 1.5 - 0.7,

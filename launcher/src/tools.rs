@@ -285,13 +285,15 @@ pub fn eval(
     // A file that cannot be written is named before any episode runs.
     let unwritable =
         |path: &Path, e: std::io::Error| ConfigError(format!("--csv {}: {e}", path.display()));
-    let mut out = csv
-        .map(|path| {
-            std::fs::File::create(path)
-                .map(|f| (path, f))
-                .map_err(|e| unwritable(path, e))
-        })
-        .transpose()?;
+    // Opened for appending, not truncated: an evaluation that fails later leaves an
+    // existing file as it was. It is replaced only once every run has been evaluated.
+    if let Some(path) = csv {
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(|e| unwritable(path, e))?;
+    }
     let mut reports = Vec::with_capacity(runs.len());
     for run in runs {
         let r = crate::eval::evaluate(run, episodes.max(1), seed, choice)?;
@@ -333,10 +335,8 @@ pub fn eval(
             100.0 * term.mean
         );
     }
-    if let Some((path, file)) = &mut out {
-        use std::io::Write;
-        file.write_all(crate::eval::csv(&reports).as_bytes())
-            .map_err(|e| unwritable(path, e))?;
+    if let Some(path) = csv {
+        std::fs::write(path, crate::eval::csv(&reports)).map_err(|e| unwritable(path, e))?;
     }
     Ok(())
 }

@@ -370,6 +370,12 @@ mod tests {
         IterationBatch::assemble(&[slot.view()], None)
     }
 
+    /// `n` values of -1 or +1 from the stream at `seed`.
+    fn signs(n: usize, seed: u64) -> Vec<f32> {
+        let mut rng = stream_rng(seed, &[]);
+        (0..n).map(|_| [-1.0, 1.0][rng.below(2) as usize]).collect()
+    }
+
     #[test]
     fn the_linear_baseline_lags_one_iteration_and_then_fits_a_linear_target() {
         // One state feature x in {-1, 1}; returns 3 + 2x: exactly linear in the features.
@@ -401,10 +407,7 @@ mod tests {
         let net = Network::new(&NetworkConfig::default(), 2, 3).unwrap();
         let params = net.init(&mut stream_rng(3, &[]));
         let n = 256;
-        let mut rng = stream_rng(4, &[]);
-        let inputs: Vec<f32> = (0..n * 2)
-            .map(|_| [-1.0, 1.0][rng.below(2) as usize])
-            .collect();
+        let inputs = signs(n * 2, 4);
         let batch = one_episode(&inputs, 2);
         let returns: Vec<f64> = (0..n)
             .map(|i| 300.0 + 100.0 * f64::from(inputs[2 * i] * inputs[2 * i + 1]))
@@ -448,10 +451,7 @@ mod tests {
         let net = Network::new(&NetworkConfig::default(), 3, 2).unwrap();
         let params = net.init(&mut stream_rng(3, &[]));
         let n = 64;
-        let mut rng = stream_rng(4, &[]);
-        let inputs: Vec<f32> = (0..n * 3)
-            .map(|_| [-1.0, 1.0][rng.below(2) as usize])
-            .collect();
+        let inputs = signs(n * 3, 4);
         let batch = one_episode(&inputs, 3);
         let returns: Vec<f64> = (0..n).map(|i| f64::from(inputs[i * 3]) * 0.5).collect();
         let fitted = |fit, seed: u64| {

@@ -908,6 +908,18 @@ fn reproduce_runs_a_tiny_experiment_into_a_table_and_figures() {
         ]),
         "--csv",
     );
+    // An evaluation that fails leaves an existing CSV as it was.
+    std::fs::write(&csv_path, "kept\n").unwrap();
+    let missing = root.join("no-such-run");
+    let failed = launcher(&[
+        "eval",
+        run.to_str().unwrap(),
+        missing.to_str().unwrap(),
+        "--csv",
+        csv_path.to_str().unwrap(),
+    ]);
+    assert!(!failed.status.success(), "{failed:?}");
+    assert_eq!(std::fs::read_to_string(&csv_path).unwrap(), "kept\n");
     // And `plot` reads its compressed metrics.
     let plots = root.join("plots");
     let plot = launcher(&[

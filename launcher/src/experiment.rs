@@ -12,6 +12,8 @@
 //! [[variants]]                                    # optional, or [axes] "key" = [values]
 //! name = "with-baseline"
 //! sets = ['algorithm.baseline="compatible"']
+//! iterations = 300                                # shorter than the rest (optional), e.g.
+//!                                                 # a reference run of another experiment
 //! [[metrics]]
 //! name = "rollout/disc_return_mean"
 //! label = "discounted return"
@@ -211,7 +213,7 @@ impl MetricSpec {
     }
 }
 
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Variant {
     pub name: String,
@@ -221,6 +223,10 @@ pub struct Variant {
     /// COPS reads need not cost a TRPO run that would only repeat another).
     #[serde(default)]
     pub algos: Option<Vec<String>>,
+    /// Fewer iterations than the experiment's: a reference finished elsewhere at its own
+    /// length (copied, not rerun) beside longer runs, in one table and figure.
+    #[serde(default)]
+    pub iterations: Option<u64>,
 }
 
 impl Variant {
@@ -378,6 +384,14 @@ impl Experiment {
             }
         }
         for v in &self.variants {
+            if let Some(it) = v.iterations
+                && !(1..=self.iterations).contains(&it)
+            {
+                return fail(format!(
+                    "variants `{}`: iterations = {it}: give 1 to the experiment's {}",
+                    v.name, self.iterations
+                ));
+            }
             for algo in v.algos.iter().flatten() {
                 if !self.algos.contains(algo) {
                     return fail(format!(
@@ -443,17 +457,9 @@ impl Experiment {
             return self.variants.clone();
         }
         if self.axes.is_empty() {
-            return vec![Variant {
-                name: String::new(),
-                sets: Vec::new(),
-                algos: None,
-            }];
+            return vec![Variant::default()];
         }
-        let mut out = vec![Variant {
-            name: String::new(),
-            sets: Vec::new(),
-            algos: None,
-        }];
+        let mut out = vec![Variant::default()];
         for (key, values) in &self.axes {
             let short = key.rsplit('.').next().unwrap_or(key);
             out = out
@@ -472,7 +478,7 @@ impl Experiment {
                         Variant {
                             name,
                             sets,
-                            algos: None,
+                            ..Variant::default()
                         }
                     })
                 })
@@ -514,9 +520,19 @@ impl Experiment {
             algo: Some(cell.algo.parse().map_err(ConfigError)?),
             sets: self.sets_for(cell),
             seed: Some(cell.seed),
-            iterations: Some(self.iterations),
+            iterations: Some(self.iterations_of(cell, self.iterations)),
             ..Default::default()
         })
+    }
+
+    /// The iterations of `cell`'s run in a sweep of `sweep` iterations a run: its
+    /// variant's own, if it has fewer.
+    pub fn iterations_of(&self, cell: &Cell, sweep: u64) -> u64 {
+        self.variants()
+            .into_iter()
+            .find(|v| v.name == cell.variant)
+            .and_then(|v| v.iterations)
+            .map_or(sweep, |it| it.min(sweep))
     }
 
     pub fn sets_for(&self, cell: &Cell) -> Vec<String> {

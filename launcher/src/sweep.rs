@@ -212,7 +212,7 @@ fn cell_config(
 ) -> crate::Result<toml::Table> {
     let mut overrides = experiment.overrides(cell)?;
     overrides.sets.extend(options.sets.iter().cloned());
-    overrides.iterations = Some(options.iterations);
+    overrides.iterations = Some(experiment.iterations_of(cell, options.iterations));
     let config = compose(&overrides)?;
     Ok(toml::Table::try_from(&config)?)
 }
@@ -399,7 +399,8 @@ impl SweepStatus {
     /// per iteration of the finished runs closest to it: of its own cell, else of its env
     /// and algorithm, else of its env. The finished runs' times were taken with however
     /// many jobs they shared the machine with, so the estimate holds for that load.
-    pub fn estimate(&self, iterations: u64) -> Estimate {
+    /// `iterations` gives each run's length.
+    pub fn estimate(&self, iterations: impl Fn(&Cell) -> u64) -> Estimate {
         let mean_where = |pick: &dyn Fn(&Cell) -> bool| {
             let times: Vec<f64> = self
                 .seconds_per_iteration
@@ -413,8 +414,8 @@ impl SweepStatus {
         let left = self
             .under_way
             .iter()
-            .map(|(c, done)| (c, iterations.saturating_sub(*done)))
-            .chain(self.to_run.iter().map(|c| (c, iterations)));
+            .map(|(c, done)| (c, iterations(c).saturating_sub(*done)))
+            .chain(self.to_run.iter().map(|c| (c, iterations(c))));
         for (cell, iterations_left) in left {
             let per_iteration =
                 if let Some(t) = mean_where(&|c| c.env == cell.env && c.row() == cell.row()) {
@@ -558,7 +559,12 @@ fn run_cell(
         }
     }
     command
-        .args(["--iterations", &options.iterations.to_string()])
+        .args([
+            "--iterations",
+            &experiment
+                .iterations_of(cell, options.iterations)
+                .to_string(),
+        ])
         .args(["--actors", "0", "--threads", &threads.to_string()])
         .env("RAYON_NUM_THREADS", threads.to_string())
         .stdout(Stdio::piped())
@@ -638,7 +644,7 @@ fn run_cell(
 /// What a sweep tells its caller as it goes (a progress bar, or a line per run in a log).
 /// Every method has an empty default.
 pub trait SweepProgress: Sync {
-    /// Before the first run: how many runs the sweep will run, of `iterations` each.
+    /// Before the first run: how many runs the sweep will run, of `iterations` in all.
     fn start(&self, _runs: usize, _iterations: u64) {}
     /// After each iteration of any run.
     fn iteration(&self) {}
@@ -686,7 +692,11 @@ pub fn reproduce(
             }
         }
     }
-    progress.start(todo.len(), options.iterations);
+    let total = todo
+        .iter()
+        .map(|c| experiment.iterations_of(c, options.iterations))
+        .sum();
+    progress.start(todo.len(), total);
     let jobs = options.jobs.min(todo.len()).max(1);
     let threads = (options.threads / jobs).max(1);
     let queue = Mutex::new(todo);
@@ -818,11 +828,14 @@ mod tests {
             ],
             ..SweepStatus::default()
         };
-        let e = status.estimate(100);
+        let e = status.estimate(|_| 100);
         assert_eq!((e.by_cell, e.by_algo, e.by_env, e.unknown), (1, 1, 1, 1));
         let expected = 60.0 * 2.0 + 100.0 * 2.0 + 100.0 * 14.0 / 3.0;
         assert!((e.run_seconds - expected).abs() < 1e-9, "{e:?}");
-        assert_eq!(SweepStatus::default().estimate(100), Estimate::default());
+        assert_eq!(
+            SweepStatus::default().estimate(|_| 100),
+            Estimate::default()
+        );
     }
 
     #[test]

@@ -361,7 +361,7 @@ fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> Result
         protocol::say!(
             "under way: {} ({rows} of {} iterations)",
             cell.dir_name(),
-            options.iterations
+            e.iterations_of(cell, options.iterations)
         );
     }
     for (what, cells) in [("to run", &s.to_run), ("to copy", &s.to_copy)] {
@@ -369,7 +369,7 @@ fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> Result
             protocol::say!("{what}: {line}");
         }
     }
-    let left = s.estimate(options.iterations);
+    let left = s.estimate(|c| e.iterations_of(c, options.iterations));
     let judged = left.by_cell + left.by_algo + left.by_env;
     if judged > 0 {
         let basis: Vec<String> = [

@@ -40,12 +40,10 @@ impl SweepLog {
 impl crate::sweep::SweepProgress for SweepLog {
     fn start(&self, runs: usize, iterations: u64) {
         self.runs.store(runs, std::sync::atomic::Ordering::Relaxed);
-        self.iterations.store(
-            runs as u64 * iterations,
-            std::sync::atomic::Ordering::Relaxed,
-        );
+        self.iterations
+            .store(iterations, std::sync::atomic::Ordering::Relaxed);
         if std::io::stdout().is_terminal() {
-            let b = indicatif::ProgressBar::new(runs as u64 * iterations);
+            let b = indicatif::ProgressBar::new(iterations);
             b.set_style(
                 indicatif::ProgressStyle::with_template(
                     "{bar:30} {pos}/{len} iterations of the sweep  [{elapsed_precise} < {eta}]",

@@ -267,11 +267,24 @@ pub fn markdown(experiment: &Experiment, table: &Table, iterations: u64) -> Stri
         seeds.iter().max().copied().unwrap_or(0),
     );
     let mut out = format!("# {}\n\n", experiment.title);
+    let shorter: Vec<String> = experiment
+        .variants()
+        .iter()
+        .filter_map(|v| {
+            let it = v.iterations?.min(iterations);
+            (it < iterations).then(|| format!("{}: {it}", v.name))
+        })
+        .collect();
+    let shorter = if shorter.is_empty() {
+        String::new()
+    } else {
+        format!(" ({})", shorter.join(", "))
+    };
     out.push_str(&format!(
-        "{} iterations, {} per cell; each cell: mean ± std (n - 1) over seeds of the last \
-         iteration's value. Bold: the best mean and every result not significantly different \
-         from it (Welch's t-test, p < 0.05; cells of one seed take no part), as the thesis \
-         marks its tables.",
+        "{} iterations{shorter}, {} per cell; each cell: mean ± std (n - 1) over seeds of the \
+         last iteration's value. Bold: the best mean and every result not significantly \
+         different from it (Welch's t-test, p < 0.05; cells of one seed take no part), as the \
+         thesis marks its tables.",
         iterations,
         match (lo, hi) {
             (1, 1) => "1 seed".to_string(),

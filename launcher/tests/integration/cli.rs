@@ -1045,6 +1045,78 @@ fn reproduce_copies_identical_runs_of_other_experiments_and_refuses_stale_ones()
 }
 
 #[test]
+fn a_shorter_variant_copies_a_reference_run_of_its_own_length_beside_longer_runs() {
+    let root = tempdir("sweep-shorter");
+    std::fs::create_dir_all(&root).unwrap();
+    let results = root.join("results");
+    let base = std::fs::read_to_string(tiny_experiment())
+        .unwrap()
+        .replace("seeds = 2", "seeds = 1")
+        .replace(r#"algos = ["cops-cg", "trpo"]"#, r#"algos = ["cops-cg"]"#);
+    let reference = root.join("tiny-reference.toml");
+    std::fs::write(&reference, &base).unwrap();
+    let first = reproduce(&reference, &results, &[]);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    // 6 iterations a run, but the reference keeps its 4: copied, not run again.
+    let longer = base
+        .replace("iterations = 4", "iterations = 6")
+        .replace("[thesis.cops-cg.", "[thesis.\"cops-cg/long\".");
+    let variants = "[[variants]]\nname = \"ref\"\niterations = 4\n\
+                    [[variants]]\nname = \"long\"\n";
+    let file = root.join("tiny-longer.toml");
+    std::fs::write(&file, format!("{longer}\n{variants}")).unwrap();
+    let status = reproduce(&file, &results, &["--status"]);
+    let said = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        said.contains("0 finished, 0 under way, 1 to run, 1 to copy"),
+        "{said}"
+    );
+    let out = reproduce(&file, &results, &[]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && stdout.contains("1 runs done now, 0 were done before, 1 copied"),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let runs = results.join("tiny-longer/runs");
+    let rows = |run: &str| {
+        let gz = std::fs::read(runs.join(run).join("metrics.csv.gz")).unwrap();
+        let mut text = String::new();
+        std::io::Read::read_to_string(&mut flate2::read::GzDecoder::new(&gz[..]), &mut text)
+            .unwrap();
+        text.lines().count() - 1
+    };
+    assert_eq!(rows("fvrs-5-5-full__cops-cg_ref__s1"), 4);
+    assert!(
+        runs.join("fvrs-5-5-full__cops-cg_ref__s1/reused-from")
+            .exists()
+    );
+    assert_eq!(rows("fvrs-5-5-full__cops-cg_long__s1"), 6);
+    let table = std::fs::read_to_string(results.join("tiny-longer/table.md")).unwrap();
+    assert!(
+        table.contains("6 iterations (ref: 4), 1 seed per cell"),
+        "{table}"
+    );
+    // A variant longer than the experiment is a one-line error naming it.
+    let bad = root.join("tiny-bad.toml");
+    let text = format!(
+        "{longer}\n{}",
+        variants.replace("iterations = 4", "iterations = 7")
+    );
+    std::fs::write(&bad, text).unwrap();
+    let out = reproduce(&bad, &results, &[]);
+    assert_usage_error(
+        &out,
+        "variants `ref`: iterations = 7: give 1 to the experiment's 6",
+    );
+    std::fs::remove_dir_all(root).unwrap();
+}
+
+#[test]
 fn a_variant_added_later_copies_the_cells_of_the_algorithms_that_do_not_read_it() {
     let root = tempdir("sweep-variant");
     std::fs::create_dir_all(&root).unwrap();

@@ -41,7 +41,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 31] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 32] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -77,6 +77,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 31] = [
     (
         "pocman-levers",
         include_str!("../../configs/experiments/pocman-levers.toml"),
+    ),
+    (
+        "pocman-long",
+        include_str!("../../configs/experiments/pocman-long.toml"),
     ),
     (
         "explore-c",

@@ -146,6 +146,25 @@ pub enum ActionChoice {
     Greedy,
 }
 
+impl ActionChoice {
+    /// The choice a `--greedy` flag asks for.
+    pub fn greedy_if(greedy: bool) -> Self {
+        if greedy {
+            ActionChoice::Greedy
+        } else {
+            ActionChoice::Sample
+        }
+    }
+
+    /// The action this choice takes from the policy's probabilities.
+    pub fn pick(self, probs: &[f64], rng: &mut impl protocol::Draw) -> usize {
+        match self {
+            ActionChoice::Sample => crate::sampler::sample_action(probs, rng),
+            ActionChoice::Greedy => most_probable(probs),
+        }
+    }
+}
+
 /// The index of the largest probability, the first of equals.
 fn most_probable(probs: &[f64]) -> usize {
     let mut best = 0;
@@ -187,10 +206,7 @@ pub fn run_network_episodes<E: Env + Clone + Sync>(
                     continue;
                 }
                 network.probabilities(params, &inputs[c * d..(c + 1) * d], scratch, probs);
-                actions[c] = match choice {
-                    ActionChoice::Sample => crate::sampler::sample_action(probs, &mut rngs[c]),
-                    ActionChoice::Greedy => most_probable(probs),
-                };
+                actions[c] = choice.pick(probs, &mut rngs[c]);
             }
         },
     )

@@ -57,6 +57,9 @@ enum Tool {
         /// The SVG to write [default: RUN_DIR/trace.svg].
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
+        /// The policy's most probable action instead of a sampled one.
+        #[arg(long)]
+        greedy: bool,
     },
     /// A run under faults: SIGKILL of random actors at random times, SIGSTOP/SIGCONT of
     /// actors, SIGKILL of the learner followed by a resume; then its deterministic metrics
@@ -112,7 +115,8 @@ fn tool(tool: Tool) -> launcher::Result<()> {
             seed,
             sets,
             out,
-        } => tools::trace(run, episodes, seed, sets, out),
+            greedy,
+        } => tools::trace(run, episodes, seed, sets, out, greedy),
         Tool::Soak(args) => tools::soak(args, &STOP),
         Tool::Join(args) => launcher::join::join(&args, &STOP),
         Tool::Verify { runs, iterations } => tools::verify(runs, iterations, &STOP),

@@ -160,12 +160,15 @@ pub fn trace(
     seed: u64,
     sets: Vec<String>,
     out: Option<PathBuf>,
+    greedy: bool,
 ) -> Result<()> {
-    let t = crate::trace::trace(&run, episodes.max(1), seed, &sets)?;
+    let choice = actor::rollout::ActionChoice::greedy_if(greedy);
+    let t = crate::trace::trace(&run, episodes.max(1), seed, &sets, choice)?;
     let path = out.unwrap_or_else(|| run.join("trace.svg"));
     let title = format!(
-        "{} episodes, mean return {:.1}{}",
+        "{} episodes{}, mean return {:.1}{}",
         t.episodes,
+        if greedy { " (greedy)" } else { "" },
         t.return_mean,
         if sets.is_empty() {
             String::new()
@@ -175,6 +178,9 @@ pub fn trace(
     );
     crate::trace::draw(&t, &title, &path).map_err(crate::Error::Failed)?;
     protocol::say!("{title}: {}", path.display());
+    for line in t.outcomes.summary() {
+        protocol::say!("{line}");
+    }
     Ok(())
 }
 
@@ -278,11 +284,7 @@ pub fn eval(
     greedy: bool,
     csv: Option<&Path>,
 ) -> Result<()> {
-    let choice = if greedy {
-        actor::rollout::ActionChoice::Greedy
-    } else {
-        actor::rollout::ActionChoice::Sample
-    };
+    let choice = actor::rollout::ActionChoice::greedy_if(greedy);
     // A file that cannot be written is named before any episode runs.
     let unwritable =
         |path: &Path, e: std::io::Error| ConfigError(format!("--csv {}: {e}", path.display()));

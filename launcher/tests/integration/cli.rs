@@ -1331,7 +1331,11 @@ fn trace_draws_the_paths_of_a_pocman_policy() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert!(String::from_utf8_lossy(&out.stdout).contains("5 episodes, mean return"));
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(stdout.contains("5 episodes, mean return"));
+        // How the episodes went: what was eaten and how each ended.
+        assert!(stdout.contains("per episode: ") && stdout.contains(" food eaten"));
+        assert!(stdout.contains("ends: ") && stdout.contains("% cut at the horizon"));
         assert_svg(&target);
         // The moves are drawn as paths over the maze's wall rectangles.
         let svg = std::fs::read_to_string(&target).unwrap();
@@ -1340,6 +1344,16 @@ fn trace_draws_the_paths_of_a_pocman_policy() {
             "no moves drawn"
         );
     }
+    let greedy = launcher(&[
+        "trace",
+        dir.to_str().unwrap(),
+        "--episodes",
+        "3",
+        "--greedy",
+        "--out",
+        dir.join("greedy.svg").to_str().unwrap(),
+    ]);
+    assert!(String::from_utf8_lossy(&greedy.stdout).contains("3 episodes (greedy), mean return"));
     std::fs::remove_dir_all(&dir).unwrap();
     // Another env is refused by name.
     let fvrs = tempdir("trace-fvrs");

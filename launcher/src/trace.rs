@@ -6,8 +6,8 @@
 //! lower-left power pill (Figure 3.6 (b)).
 //!
 //! The trace also says how the episodes went ([`Outcomes`]): food and ghosts eaten, how
-//! they ended, and of every death whether it was foreseeable (a ghost seen or heard shortly
-//! before) and whether it was avoidable at the last step (another move survived every trial
+//! they ended, and of every death whether it was seen coming (a ghost in sight shortly
+//! before, or in the direction of the fatal move) and whether it was avoidable at the last step (another move survived every trial
 //! of that step's randomness). That tells a policy that cannot know where the ghosts are
 //! from one that knows and still walks into them.
 
@@ -26,12 +26,11 @@ use crate::eval::{policy_of, run_config};
 const TRACE_STREAM: u64 = 0x7472_6163;
 /// Trials of each move's randomness (the ghosts' moves) at the step before a death.
 pub const ESCAPE_TRIALS: u64 = 32;
-/// How many observations before a death are searched for a ghost seen or heard.
+/// How many observations before a death are searched for a ghost in sight. (A ghost is
+/// always heard just before a death: it is within 2 cells then, the hearing range.)
 pub const WARNING_STEPS: usize = 5;
 /// Observation bits 0-3: a ghost in line of sight N, E, S, W.
 const SEEN_BITS: u16 = 0b1111;
-/// Observation bit 9: a ghost within hearing range (2 cells, through walls).
-const HEARD_BIT: u16 = 1 << 9;
 
 /// A maze cell, (x, y).
 pub type Spot = (usize, usize);
@@ -66,8 +65,8 @@ pub struct Outcomes {
     /// Deaths with a ghost in line of sight in one of the [`WARNING_STEPS`] observations
     /// before the fatal step.
     pub seen: u64,
-    /// Deaths with a ghost seen or heard in one of those observations.
-    pub seen_or_heard: u64,
+    /// Deaths by a move towards a ghost in sight (the last observation saw one that way).
+    pub toward_seen: u64,
     /// Deaths where another move survived all [`ESCAPE_TRIALS`] trials of the fatal step.
     pub escapable: u64,
     /// The share of the trials in which the move taken died, summed over the deaths.
@@ -111,7 +110,10 @@ impl Outcomes {
         self.death_steps += step;
         let recent = || observations.iter().rev().take(WARNING_STEPS);
         self.seen += u64::from(recent().any(|o| o & SEEN_BITS != 0));
-        self.seen_or_heard += u64::from(recent().any(|o| o & (SEEN_BITS | HEARD_BIT) != 0));
+        // Sight bits and actions share the order N, E, S, W.
+        let last = observations.last().copied().unwrap_or(0);
+        let toward = last >> taken & 1 == 1;
+        self.toward_seen += u64::from(toward);
         let best_other = chances
             .iter()
             .enumerate()
@@ -146,9 +148,9 @@ impl Outcomes {
             ),
             format!(
                 "deaths: {:.1} % with a ghost in sight in the {WARNING_STEPS} observations before, \
-                 {:.1} % with one seen or heard",
+                 {:.1} % by a move towards a ghost in sight",
                 pct(self.seen, deaths),
-                pct(self.seen_or_heard, deaths),
+                pct(self.toward_seen, deaths),
             ),
             format!(
                 "deaths: {:.1} % with another move that survived all {ESCAPE_TRIALS} trials of the fatal step; \
@@ -390,22 +392,34 @@ mod tests {
             deaths: 3,
             ..Outcomes::default()
         };
-        // A ghost in sight (bit 1, east) six observations back is too old; heard (bit 9) last.
+        // A ghost in sight (bit 1, east) six observations back is too old; heard (bit 9) is
+        // not in sight.
         let old_sight = [1 << 1, 0, 0, 0, 0, 0];
         outcomes.record_death(10, &old_sight, &[1.0, 1.0, 0.5, 0.25], 0);
-        assert_eq!((outcomes.seen, outcomes.seen_or_heard), (0, 0));
+        assert_eq!(outcomes.seen, 0);
         outcomes.record_death(20, &[0, 1 << 9], &[0.0, 1.0, 1.0, 1.0], 1);
-        assert_eq!((outcomes.seen, outcomes.seen_or_heard), (0, 1));
+        assert_eq!(outcomes.seen, 0);
         outcomes.record_death(30, &[1 << 3, 0], &[0.0, 1.0, 1.0, 1.0], 0);
-        assert_eq!((outcomes.seen, outcomes.seen_or_heard), (1, 2));
-        // Only the second had a safe move other than the one taken.
-        assert_eq!(outcomes.escapable, 1);
-        assert_eq!(outcomes.death_steps, 60);
-        assert_eq!(outcomes.taken_death_chance, 1.0 + 1.0 + 0.0);
-        assert_eq!(outcomes.best_other_death_chance, 0.25 + 0.0 + 1.0);
+        assert_eq!(outcomes.seen, 1);
+        assert_eq!(
+            outcomes.toward_seen, 0,
+            "none moved towards a ghost it saw last"
+        );
+        outcomes.record_death(40, &[1 << 3 | 1 << 9], &[0.0, 1.0, 1.0, 1.0], 3);
+        assert_eq!(outcomes.toward_seen, 1, "west, into the ghost seen west");
+        outcomes.deaths += 1;
+        // The second and the fourth had a safe move other than the one taken.
+        assert_eq!(outcomes.escapable, 2);
+        assert_eq!(outcomes.death_steps, 100);
+        assert_eq!(outcomes.taken_death_chance, 1.0 + 1.0 + 0.0 + 1.0);
+        assert_eq!(outcomes.best_other_death_chance, 0.25 + 0.0 + 1.0 + 0.0);
         let summary = outcomes.summary().join("\n");
         assert!(
-            summary.contains("33.3 % with another move that survived"),
+            summary.contains("50.0 % with another move that survived"),
+            "{summary}"
+        );
+        assert!(
+            summary.contains("25.0 % by a move towards a ghost in sight"),
             "{summary}"
         );
     }

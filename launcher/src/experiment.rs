@@ -9,6 +9,8 @@
 //! envs = ["fvrs-5-5-full", "fvrs-5-5-noise"]
 //! algos = ["cops-cg", "trpo"]
 //! sets = ["sampling.steps_per_iteration=5000"]   # every run (optional)
+//! keep_checkpoint = true                          # keep finished runs' final checkpoints,
+//!                                                 # for longer runs to continue (optional)
 //! [[variants]]                                    # optional, or [axes] "key" = [values]
 //! name = "with-baseline"
 //! sets = ['algorithm.baseline="compatible"']
@@ -292,6 +294,11 @@ pub struct Experiment {
     pub metrics: Vec<MetricSpec>,
     #[serde(default)]
     pub figure: FigureSpec,
+    /// Keep each finished run's final checkpoint (`checkpoints/` beside its metrics; 0.4 MB
+    /// for Pocman's CNN with its value network), so that a longer experiment with the same
+    /// config continues the run instead of running it again from the start.
+    #[serde(default)]
+    pub keep_checkpoint: bool,
     /// How many runs the thesis averaged its values over (its Tables 3.1-3.3: 10), for
     /// Welch's p against them; without it, the experiment's own `seeds`. A probe of 5 seeds
     /// against a 10-run table needs it, or its p comes out too large.

@@ -3,10 +3,14 @@
 //!
 //! Each finished run leaves its resolved `config.toml` and gzip-compressed `metrics.csv.gz`
 //! under `results/<experiment>[-it<N>]/runs/<env>__<row>__s<seed>/` (small, meant to be
-//! committed, no checkpoints); a run is skipped when that file exists, so a killed sweep,
-//! or one continued on another machine, picks up where it stopped. A run that was under way
-//! continues from its own checkpoints in `results/<experiment>/.work/` (same curve; git
-//! ignores it).
+//! committed; its final checkpoint only where the experiment says `keep_checkpoint`); a run
+//! is skipped when that file exists, so a killed sweep, or one continued on another
+//! machine, picks up where it stopped. A run that was under way continues from its own
+//! checkpoints in `results/<experiment>/.work/` (same curve; git ignores it).
+//!
+//! A cell whose config equals a finished run's but for more iterations, where that run kept
+//! its final checkpoint, continues it (a `continued-from` file names it): a resumed run
+//! repeats the uninterrupted one value for value, so only the extra iterations are run.
 //!
 //! A finished run is only ever reused for the config it was run with: a run in `runs/`
 //! whose `config.toml` differs from what the configs now resolve to stops the sweep with
@@ -357,6 +361,86 @@ fn reuse(
     Ok(true)
 }
 
+/// Where a finished run keeps its final checkpoint (the run directory's own layout).
+fn kept_checkpoint(run: &Path) -> Option<u64> {
+    let dir = learner::checkpoint::CheckpointDir::new(run, 1);
+    dir.iterations().ok()?.last().copied()
+}
+
+/// `config` without `run.iterations`, and that count.
+fn without_length(config: &toml::Table) -> (toml::Table, Option<u64>) {
+    let mut out = config.clone();
+    let length = out
+        .get_mut("run")
+        .and_then(|run| run.as_table_mut())
+        .and_then(|run| run.remove("iterations"))
+        .and_then(|v| v.as_integer())
+        .and_then(|n| u64::try_from(n).ok());
+    (out, length)
+}
+
+/// The longest finished run among `others` that a cell of `config` (an [`identity`])
+/// continues: the same config but fewer iterations, its final checkpoint kept at its end.
+fn shorter_run<'a>(
+    config: &toml::Table,
+    others: &'a [(toml::Table, PathBuf)],
+) -> Option<(&'a Path, u64)> {
+    let (key, Some(length)) = without_length(config) else {
+        return None;
+    };
+    others
+        .iter()
+        .filter_map(|(c, dir)| {
+            let (k, n) = without_length(c);
+            let n = n?;
+            (k == key && n < length && kept_checkpoint(dir) == Some(n))
+                .then_some((dir.as_path(), n))
+        })
+        .max_by_key(|&(_, n)| n)
+}
+
+/// Starts `cell`'s work directory from the final checkpoint and metrics of a shorter
+/// finished run with the same config, for [`run_cell`] to resume. False when `cell` is
+/// under way already or no such run exists.
+fn continue_shorter(
+    options: &SweepOptions,
+    cell: &Cell,
+    config: &toml::Table,
+    others: &[(toml::Table, PathBuf)],
+) -> crate::Result<bool> {
+    let work = options.work.join(cell.dir_name());
+    if work.join("config.toml").exists() {
+        return Ok(false);
+    }
+    let Some((source, done)) = shorter_run(&identity(config), others) else {
+        return Ok(false);
+    };
+    if work.exists() {
+        std::fs::remove_dir_all(&work)?;
+    }
+    let from = learner::checkpoint::CheckpointDir::new(source, 1);
+    let to = learner::checkpoint::CheckpointDir::new(&work, 1);
+    std::fs::create_dir_all(to.path())?;
+    for entry in std::fs::read_dir(from.path())? {
+        let entry = entry?;
+        std::fs::copy(entry.path(), to.path().join(entry.file_name()))?;
+    }
+    std::fs::write(
+        work.join("metrics.csv"),
+        crate::verify::metrics_text(source)?,
+    )?;
+    std::fs::write(
+        work.join(CONTINUED_FROM),
+        format!("{} (iteration {done})\n", source.display()),
+    )?;
+    // The config last: its presence is what makes the work directory a run to resume.
+    std::fs::write(work.join("config.toml"), toml::to_string(config)?)?;
+    Ok(true)
+}
+
+/// The file naming the shorter run a run continued.
+const CONTINUED_FROM: &str = "continued-from";
+
 /// The finished run of `cell`, if any.
 fn finished(options: &SweepOptions, cell: &Cell) -> PathBuf {
     options
@@ -375,6 +459,9 @@ pub struct SweepStatus {
     pub under_way: Vec<(Cell, u64)>,
     /// Missing, and an identical finished run will be copied for it.
     pub to_copy: Vec<Cell>,
+    /// Missing, and a shorter finished run of the same config will be continued, each with
+    /// the iterations that run has done.
+    pub to_continue: Vec<(Cell, u64)>,
     pub to_run: Vec<Cell>,
     /// The wall seconds per iteration of each finished run that has metrics to read.
     pub seconds_per_iteration: Vec<(Cell, f64)>,
@@ -414,6 +501,7 @@ impl SweepStatus {
         let left = self
             .under_way
             .iter()
+            .chain(&self.to_continue)
             .map(|(c, done)| (c, iterations(c).saturating_sub(*done)))
             .chain(self.to_run.iter().map(|c| (c, iterations(c))));
         for (cell, iterations_left) in left {
@@ -470,6 +558,8 @@ pub fn status(experiment: &Experiment, options: &SweepOptions) -> crate::Result<
         let config = identity(&cell_config(experiment, options, &cell)?);
         if others.iter().any(|(c, _)| *c == config) {
             status.to_copy.push(cell);
+        } else if let Some((_, done)) = shorter_run(&config, &others) {
+            status.to_continue.push((cell, done));
         } else {
             status.to_run.push(cell);
         }
@@ -521,6 +611,8 @@ pub struct SweepReport {
     pub skipped: usize,
     /// Copied from an identical finished run.
     pub reused: usize,
+    /// Of `ran`, those that continued a shorter finished run.
+    pub continued: usize,
     pub table: PathBuf,
     pub figures: Vec<PathBuf>,
 }
@@ -636,9 +728,36 @@ fn run_cell(
     std::fs::copy(dir.join("config.toml"), keep.join("config.toml"))?;
     // The final policy, for `eval` and `trace` on the committed results.
     crate::eval::save_policy(&dir, &keep.join(crate::eval::POLICY_FILE))?;
+    if experiment.keep_checkpoint {
+        keep_final_checkpoint(&dir, keep)?;
+    }
+    if dir.join(CONTINUED_FROM).exists() {
+        std::fs::copy(dir.join(CONTINUED_FROM), keep.join(CONTINUED_FROM))?;
+    }
     report::gzip_file(&dir.join("metrics.csv"), &target)?;
     std::fs::remove_dir_all(&dir)?;
     Ok(true)
+}
+
+/// Copies the newest checkpoint of run directory `dir` into `keep`'s `checkpoints/`.
+fn keep_final_checkpoint(dir: &Path, keep: &Path) -> crate::Result<()> {
+    let from = learner::checkpoint::CheckpointDir::new(dir, 1);
+    let Some(last) = from.iterations()?.last().copied() else {
+        crate::fail!("{}: no checkpoint to keep", from.path().display());
+    };
+    let to = learner::checkpoint::CheckpointDir::new(keep, 1);
+    if to.path().exists() {
+        std::fs::remove_dir_all(to.path())?;
+    }
+    std::fs::create_dir_all(to.path())?;
+    let stem = format!("iter-{last:06}.");
+    for entry in std::fs::read_dir(from.path())? {
+        let entry = entry?;
+        if entry.file_name().to_string_lossy().starts_with(&stem) {
+            std::fs::copy(entry.path(), to.path().join(entry.file_name()))?;
+        }
+    }
+    Ok(())
 }
 
 /// What a sweep tells its caller as it goes (a progress bar, or a line per run in a log).
@@ -688,6 +807,7 @@ pub fn reproduce(
             if reuse(options, cell, &config, &others)? {
                 report.reused += 1;
             } else {
+                report.continued += usize::from(continue_shorter(options, cell, &config, &others)?);
                 todo.push_back(cell.clone());
             }
         }

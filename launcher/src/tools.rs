@@ -72,8 +72,13 @@ pub fn reproduce(args: ReproduceArgs, stop: &AtomicBool) -> Result<()> {
     progress.finish();
     let report = report?;
     protocol::say!(
-        "{} runs done now, {} were done before{}; {:.1} s",
+        "{} runs done now{}, {} were done before{}; {:.1} s",
         report.ran,
+        if report.continued > 0 {
+            format!(" ({} continuing shorter finished runs)", report.continued)
+        } else {
+            String::new()
+        },
         report.skipped,
         if report.reused > 0 {
             format!(", {} copied from identical finished runs", report.reused)
@@ -352,6 +357,14 @@ fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> Result
     } else {
         format!(", {} to copy from identical finished runs", s.to_copy.len())
     };
+    let copy = if s.to_continue.is_empty() {
+        copy
+    } else {
+        format!(
+            "{copy}, {} to continue from shorter finished runs",
+            s.to_continue.len()
+        )
+    };
     protocol::say!(
         "{}: {picked} runs in {}: {} finished, {} under way, {} to run{copy}",
         e.title,
@@ -367,7 +380,12 @@ fn sweep_status(e: &Experiment, options: &SweepOptions, picked: usize) -> Result
             e.iterations_of(cell, options.iterations)
         );
     }
-    for (what, cells) in [("to run", &s.to_run), ("to copy", &s.to_copy)] {
+    let continuing: Vec<_> = s.to_continue.iter().map(|(c, _)| c.clone()).collect();
+    for (what, cells) in [
+        ("to run", &s.to_run),
+        ("to copy", &s.to_copy),
+        ("to continue", &continuing),
+    ] {
         for line in crate::sweep::group_cells(cells) {
             protocol::say!("{what}: {line}");
         }

@@ -1117,6 +1117,101 @@ fn a_shorter_variant_copies_a_reference_run_of_its_own_length_beside_longer_runs
 }
 
 #[test]
+fn a_longer_experiment_continues_the_kept_checkpoint_of_a_shorter_run() {
+    let root = tempdir("sweep-continue");
+    std::fs::create_dir_all(&root).unwrap();
+    let results = root.join("results");
+    // The value network too: its weights and optimizer must come back with the checkpoint.
+    let base = std::fs::read_to_string(tiny_experiment())
+        .unwrap()
+        .replace("seeds = 2", "seeds = 1")
+        .replace(r#"algos = ["cops-cg", "trpo"]"#, r#"algos = ["cops-cg"]"#)
+        .replace(
+            r#"sets = ["sampling.steps_per_iteration=1000"]"#,
+            r#"sets = ["sampling.steps_per_iteration=1000", 'algorithm.baseline="value"', "algorithm.gae_lambda=0.95"]"#,
+        );
+    let short = format!("keep_checkpoint = true\n{base}");
+    let short_file = root.join("tiny-short.toml");
+    std::fs::write(&short_file, &short).unwrap();
+    let first = reproduce(&short_file, &results, &[]);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let cell = "fvrs-5-5-full__cops-cg__s1";
+    let kept = results
+        .join("tiny-short/runs")
+        .join(cell)
+        .join("checkpoints");
+    assert!(kept.join("iter-000004.safetensors").exists());
+    assert!(kept.join("iter-000004.state.toml").exists());
+    // The same config for 7 iterations continues it rather than starting again.
+    let long_file = root.join("tiny-long.toml");
+    std::fs::write(
+        &long_file,
+        short.replace("iterations = 4", "iterations = 7"),
+    )
+    .unwrap();
+    let status = reproduce(&long_file, &results, &["--status"]);
+    let said = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        said.contains("0 to run, 1 to continue from shorter finished runs")
+            && said.contains("to continue: fvrs-5-5-full  cops-cg: seed 1"),
+        "{said}"
+    );
+    let out = reproduce(&long_file, &results, &[]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success()
+            && stdout.contains("1 runs done now (1 continuing shorter finished runs)"),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The sweep's progress starts at the shorter run's end.
+    let run = results.join("tiny-long/runs").join(cell);
+    let from = std::fs::read_to_string(run.join("continued-from")).unwrap();
+    assert!(
+        from.contains("tiny-short") && from.contains("(iteration 4)"),
+        "{from}"
+    );
+    assert!(run.join("checkpoints/iter-000007.safetensors").exists());
+    // Its first 4 rows are the shorter run's, wall times included: they were not run again.
+    let lines = |dir: &std::path::Path| {
+        let gz = std::fs::read(dir.join("metrics.csv.gz")).unwrap();
+        let mut text = String::new();
+        std::io::Read::read_to_string(&mut flate2::read::GzDecoder::new(&gz[..]), &mut text)
+            .unwrap();
+        text.lines().map(String::from).collect::<Vec<_>>()
+    };
+    let (short_rows, long_rows) = (
+        lines(&results.join("tiny-short/runs").join(cell)),
+        lines(&run),
+    );
+    assert_eq!((short_rows.len(), long_rows.len()), (5, 8));
+    assert_eq!(long_rows[..5], short_rows[..]);
+    // What matters: the continued run is the run of 7 iterations from the start, value for
+    // value (verify re-runs it from its config.toml in one process).
+    let verify = launcher(&["verify", run.to_str().unwrap()]);
+    let said = String::from_utf8_lossy(&verify.stdout);
+    assert!(
+        verify.status.success() && said.contains("7 iterations x"),
+        "{said}{}",
+        String::from_utf8_lossy(&verify.stderr)
+    );
+    // Without a kept checkpoint there is nothing to continue: the run starts from 0.
+    std::fs::remove_dir_all(results.join("tiny-long")).unwrap();
+    std::fs::remove_dir_all(&kept).unwrap();
+    let status = reproduce(&long_file, &results, &["--status"]);
+    assert!(
+        String::from_utf8_lossy(&status.stdout).contains("1 to run"),
+        "{}",
+        String::from_utf8_lossy(&status.stdout)
+    );
+    std::fs::remove_dir_all(root).unwrap();
+}
+
+#[test]
 fn a_variant_added_later_copies_the_cells_of_the_algorithms_that_do_not_read_it() {
     let root = tempdir("sweep-variant");
     std::fs::create_dir_all(&root).unwrap();

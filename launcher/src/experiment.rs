@@ -43,7 +43,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 32] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 33] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -83,6 +83,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 32] = [
     (
         "pocman-long",
         include_str!("../../configs/experiments/pocman-long.toml"),
+    ),
+    (
+        "pocman-4000",
+        include_str!("../../configs/experiments/pocman-4000.toml"),
     ),
     (
         "explore-c",

@@ -361,7 +361,8 @@ fn reuse(
     Ok(true)
 }
 
-/// Where a finished run keeps its final checkpoint (the run directory's own layout).
+/// The iteration of the newest checkpoint a finished run kept in its `checkpoints/` (the run
+/// directory's own layout), if any.
 fn kept_checkpoint(run: &Path) -> Option<u64> {
     let dir = learner::checkpoint::CheckpointDir::new(run, 1);
     dir.iterations().ok()?.last().copied()

@@ -43,7 +43,7 @@ use serde::Deserialize;
 use crate::config::ConfigError;
 
 /// The experiments shipped with the crate, by name (compiled in, so they work anywhere).
-pub const BUILTIN_EXPERIMENTS: [(&str, &str); 33] = [
+pub const BUILTIN_EXPERIMENTS: [(&str, &str); 34] = [
     (
         "table-3.1",
         include_str!("../../configs/experiments/table-3.1.toml"),
@@ -87,6 +87,10 @@ pub const BUILTIN_EXPERIMENTS: [(&str, &str); 33] = [
     (
         "pocman-4000",
         include_str!("../../configs/experiments/pocman-4000.toml"),
+    ),
+    (
+        "pocman-combined",
+        include_str!("../../configs/experiments/pocman-combined.toml"),
     ),
     (
         "explore-c",

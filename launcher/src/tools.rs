@@ -21,8 +21,8 @@ pub struct ReproduceArgs {
     /// trpo-baseline, discount-from, penalty-scale, grid-search-p10, table-3.1-p100,
     /// table-3.2-p100, table-3.3-p100, figure-3.2-p100 (those four: the tables under the
     /// penalty of -100), table-4.1, table-4.2, figure-4.4, explore-c (Chapter 4's bonus
-    /// scale), pocman-levers, pocman-long and pocman-4000 (Pocman beyond the
-    /// thesis), or a file.
+    /// scale), pocman-levers, pocman-long, pocman-4000 and pocman-combined (Pocman
+    /// beyond the thesis), or a file.
     pub experiment: String,
     #[command(flatten)]
     pub flags: SweepFlags,

@@ -28,6 +28,9 @@
 //! symlog = false                                  # returns: log below 0, linear above
 //! return_floor = -12.0                            # returns' axis starts there (optional)
 //! panels = "env"                                  # or "env-variant": a panel per variant
+//! rows = ["cops-cg/with-baseline"]                 # only these rows' curves (optional)
+//! smooth = 20                                     # each run's mean over 20 iterations
+//!                                                 # before the band over seeds (optional)
 //! thesis_runs = 10                                # runs behind the thesis' values
 //!                                                 # (optional; default `seeds`)
 //! [thesis."cops-cg"."fvrs-5-5-full"]               # row, env
@@ -278,6 +281,15 @@ pub struct FigureSpec {
     /// (the table has their values).
     #[serde(default)]
     pub return_floor: Option<f64>,
+    /// Only these rows get a curve, each in its own colour still; absent, every row (the
+    /// table has them all either way).
+    #[serde(default)]
+    pub rows: Option<Vec<String>>,
+    /// Each run's curve as its mean over the last `smooth` iterations before the band is
+    /// taken over the seeds, so that the band shows the seeds' spread rather than each
+    /// iteration's sampling noise. Absent or 1: every iteration as it is.
+    #[serde(default)]
+    pub smooth: Option<usize>,
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -445,8 +457,25 @@ impl Experiment {
                 return fail("thesis_runs is given but there are no thesis values".into());
             }
         }
-        // A thesis value under a name no table row has would be silently left out.
+        // A thesis value or a figure row under a name no table row has would be silently
+        // left out.
         let rows = self.rows();
+        for row in self.figure.rows.iter().flatten() {
+            if !rows.contains(row) {
+                return fail(format!(
+                    "figure.rows: `{row}`: no such row (rows: {})",
+                    rows.join(", ")
+                ));
+            }
+        }
+        if let Some(w) = self.figure.smooth
+            && !(1..=self.iterations as usize).contains(&w)
+        {
+            return fail(format!(
+                "figure.smooth = {w}: give 1 to the experiment's {} iterations",
+                self.iterations
+            ));
+        }
         for (row, envs) in &self.thesis {
             if !rows.contains(row) {
                 return fail(format!(
@@ -685,6 +714,10 @@ mod tests {
             ("at = [1, 3]", "at = 3"),
             ("window = 0", "window"),
             ("window = 4", "window"),
+            // A figure row is a table row; a curve's mean spans 1 to all iterations.
+            ("[figure]\nrows = [\"trpo\"]", "`trpo`: no such row"),
+            ("[figure]\nsmooth = 0", "figure.smooth = 0"),
+            ("[figure]\nsmooth = 4", "figure.smooth = 4"),
         ] {
             let e = loads(snippet).unwrap_err().to_string();
             assert!(e.contains(names) && !e.contains('\n'), "{e}");
@@ -693,6 +726,7 @@ mod tests {
             loads("[thesis.\"trpo/v\".fvrs-5-5-full]\n\"policy/entropy\" = [1.0, 0.1]").is_ok()
         );
         assert!(loads("at = [0, 2]\nwindow = 3\nfirst_above = 0.5").is_ok());
+        assert!(loads("[figure]\nrows = [\"trpo/v\"]\nsmooth = 3").is_ok());
         // The thesis' run count: at least 2, and only beside thesis values.
         let thesis = "[thesis.\"trpo/v\".fvrs-5-5-full]\n\"policy/entropy\" = [1.0, 0.1]";
         let with_runs = |runs: &str, snippet: &str| {

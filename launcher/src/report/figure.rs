@@ -61,6 +61,30 @@ pub fn band(label: &str, runs: &[&Curves], metric: &str) -> Option<Band> {
     })
 }
 
+/// At each iteration, the mean of the finite values among the last `window` (NaN where
+/// there are none): one run's curve without its iteration-to-iteration noise.
+pub fn trailing_mean(values: &[f64], window: usize) -> Vec<f64> {
+    let window = window.max(1);
+    let (mut sum, mut count) = (0.0, 0usize);
+    let mut out = Vec::with_capacity(values.len());
+    for (t, &v) in values.iter().enumerate() {
+        if v.is_finite() {
+            sum += v;
+            count += 1;
+        }
+        if t >= window && values[t - window].is_finite() {
+            sum -= values[t - window];
+            count -= 1;
+        }
+        out.push(if count == 0 {
+            f64::NAN
+        } else {
+            sum / count as f64
+        });
+    }
+    out
+}
+
 /// `sign(y) log10(1 + |y|)`: a log scale for large negative returns that stays defined at 0.
 pub(super) fn symlog(y: f64) -> f64 {
     y.signum() * (1.0 + y.abs()).log10()
@@ -445,7 +469,11 @@ pub fn experiment_figures(
             log: experiment.figure.symlog && returns,
             floor: experiment.figure.return_floor.filter(|_| returns),
         };
-        figure(&path, metric, &panels, columns, scale)?;
+        let y_label = match experiment.figure.smooth {
+            Some(w) if w > 1 => format!("{metric} ({w}-it. mean)"),
+            _ => metric.clone(),
+        };
+        figure(&path, &y_label, &panels, columns, scale)?;
         written.push(path);
     }
     Ok(written)
@@ -459,12 +487,36 @@ pub fn figure_panels(
     runs: &[(Cell, Curves)],
     metric: &str,
 ) -> (Vec<(String, Vec<Band>)>, usize) {
+    let shown = |c: &Cell| {
+        let row = c.row();
+        experiment
+            .figure
+            .rows
+            .as_ref()
+            .is_none_or(|rows| rows.contains(&row))
+    };
+    let smooth = experiment.figure.smooth.unwrap_or(1);
     let band_of = |label: &str, color: usize, pick: &dyn Fn(&Cell) -> bool| {
-        let curves: Vec<&Curves> = runs
-            .iter()
-            .filter(|(c, _)| pick(c))
-            .map(|(_, curves)| curves)
-            .collect();
+        let picked = runs.iter().filter(|(c, _)| shown(c) && pick(c));
+        let smoothed: Vec<Curves> = if smooth > 1 {
+            picked
+                .clone()
+                .filter_map(|(_, curves)| {
+                    let values = curves.columns.get(metric)?;
+                    let columns = [(metric.to_string(), trailing_mean(values, smooth))];
+                    Some(Curves {
+                        columns: columns.into_iter().collect(),
+                    })
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let curves: Vec<&Curves> = if smooth > 1 {
+            smoothed.iter().collect()
+        } else {
+            picked.map(|(_, curves)| curves).collect()
+        };
         band(label, &curves, metric).map(|b| Band { color, ..b })
     };
     match experiment.figure.panels {

@@ -410,3 +410,62 @@ fn a_floor_starts_the_axis_there_and_says_so() {
     assert!((-12.0..=-10.0).contains(&lowest(&cut)), "{}", lowest(&cut));
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn a_trailing_mean_skips_missing_values_and_starts_with_what_there_is() {
+    let nan = f64::NAN;
+    assert_eq!(
+        trailing_mean(&[1.0, 2.0, nan, 4.0, 6.0], 2),
+        [1.0, 1.5, 2.0, 4.0, 5.0]
+    );
+    assert!(
+        trailing_mean(&[nan, nan, 1.0], 2)[..2]
+            .iter()
+            .all(|v| v.is_nan())
+    );
+    assert_eq!(trailing_mean(&[3.0, 1.0], 1), [3.0, 1.0]);
+}
+
+#[test]
+fn a_figure_shows_only_its_rows_each_smoothed_before_the_band_over_seeds() {
+    let mut e = Experiment::load("figure-3.7").unwrap();
+    let cell = |algo: &str, variant: &str, seed: u64| Cell {
+        env: "pocman".into(),
+        algo: algo.into(),
+        variant: variant.into(),
+        seed,
+    };
+    // Two seeds whose noise is out of phase: smoothed, both are flat at 1 and 3.
+    let runs = vec![
+        (
+            cell("trpo", "linear", 1),
+            curves(&[("r", &[0.0, 2.0, 0.0, 2.0])]),
+        ),
+        (
+            cell("trpo", "linear", 2),
+            curves(&[("r", &[4.0, 2.0, 4.0, 2.0])]),
+        ),
+        (
+            cell("cops-cg", "none", 1),
+            curves(&[("r", &[1.0, 1.0, 1.0, 1.0])]),
+        ),
+    ];
+    e.figure.panels = Panels::Env;
+    e.figure.rows = Some(vec!["trpo/linear".into()]);
+    e.figure.smooth = Some(2);
+    let (panels, _) = figure_panels(&e, &runs, "r");
+    let bands = &panels[0].1;
+    assert_eq!(bands.len(), 1, "cops-cg/none is not among the rows");
+    assert_eq!(
+        (bands[0].label.as_str(), bands[0].color),
+        ("trpo/linear", 4)
+    );
+    assert_eq!(bands[0].mean, [2.0, 2.0, 2.0, 2.0]);
+    // The band is the seeds' spread (1 against 3), not the iterations' (0 against 2).
+    let spread = std::f64::consts::SQRT_2;
+    assert!(bands[0].std[1..].iter().all(|s| (s - spread).abs() < 1e-12));
+    // Unsmoothed, the same seeds' curves cross.
+    e.figure.smooth = None;
+    let (panels, _) = figure_panels(&e, &runs, "r");
+    assert_eq!(panels[0].1[0].std[0], 2.0 * spread);
+}

@@ -28,7 +28,7 @@
 //! symlog = false                                  # returns: log below 0, linear above
 //! return_floor = -12.0                            # returns' axis starts there (optional)
 //! panels = "env"                                  # or "env-variant": a panel per variant
-//! rows = ["cops-cg/with-baseline"]                 # only these rows' curves (optional)
+//! rows = ["cops-cg/with-baseline"]                # only these rows' curves (optional)
 //! smooth = 20                                     # each run's mean over 20 iterations
 //!                                                 # before the band over seeds (optional)
 //! thesis_runs = 10                                # runs behind the thesis' values

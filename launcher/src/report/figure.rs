@@ -497,25 +497,25 @@ pub fn figure_panels(
     };
     let smooth = experiment.figure.smooth.unwrap_or(1);
     let band_of = |label: &str, color: usize, pick: &dyn Fn(&Cell) -> bool| {
-        let picked = runs.iter().filter(|(c, _)| shown(c) && pick(c));
-        let smoothed: Vec<Curves> = if smooth > 1 {
-            picked
-                .clone()
-                .filter_map(|(_, curves)| {
-                    let values = curves.columns.get(metric)?;
-                    let columns = [(metric.to_string(), trailing_mean(values, smooth))];
-                    Some(Curves {
-                        columns: columns.into_iter().collect(),
-                    })
+        let picked: Vec<&Curves> = runs
+            .iter()
+            .filter(|(c, _)| shown(c) && pick(c))
+            .map(|(_, curves)| curves)
+            .collect();
+        let smoothed: Vec<Curves> = picked
+            .iter()
+            .filter(|_| smooth > 1)
+            .filter_map(|curves| {
+                let values = trailing_mean(curves.columns.get(metric)?, smooth);
+                Some(Curves {
+                    columns: [(metric.to_string(), values)].into_iter().collect(),
                 })
-                .collect()
-        } else {
-            Vec::new()
-        };
+            })
+            .collect();
         let curves: Vec<&Curves> = if smooth > 1 {
             smoothed.iter().collect()
         } else {
-            picked.map(|(_, curves)| curves).collect()
+            picked
         };
         band(label, &curves, metric).map(|b| Band { color, ..b })
     };

@@ -9,9 +9,9 @@
 //!
 //! The launcher calls it with `--run-id ID --actor-id N --config FILE`.
 
-use cops::actor::env::{Env, EnvRng, EpisodeClock, Step};
+use cops::actor::env::{Env, EnvRng, EpisodeClock, Step, Symbol};
 use cops::actor::serve::{ServeOptions, serve};
-use cops::protocol::{Chance, Draw, EnvSpec};
+use cops::protocol::{Chance, Draw, EnvSpec, SymbolSpec};
 
 const LISTEN: usize = 0;
 const HISTORY: usize = 4;
@@ -41,6 +41,15 @@ impl Tiger {
             // Options that change the dynamics but not the shapes above (a tunable
             // accuracy, say) belong here as `key=value` text: they enter the spec hash.
             options: String::new(),
+            // Three observations (heard left, heard right, a door opened), each shown with
+            // the action that led to it, the last HISTORY of them: what the exploration
+            // bonus counts (`[exploration]`).
+            symbols: SymbolSpec {
+                observations: 3,
+                visible: 0,
+                window: HISTORY as u32,
+                actions_shown: true,
+            },
         };
         Self {
             clock: EpisodeClock::new(spec.horizon),
@@ -87,6 +96,18 @@ impl Env for Tiger {
             reward,
             terminated,
             truncated: self.clock.tick(terminated),
+        }
+    }
+
+    fn symbol(&self) -> Symbol {
+        match self.rows.first() {
+            // Nothing is heard before the first listen.
+            None => Symbol::NONE,
+            Some(&(left, right, _)) => Symbol::observation(match (left > 0.0, right > 0.0) {
+                (true, _) => 0,
+                (_, true) => 1,
+                _ => 2,
+            }),
         }
     }
 

@@ -73,6 +73,8 @@ fn reborrow<'b>(b: &'b mut SlotBatchMut<'_>) -> SlotBatchMut<'b> {
         truncated: b.truncated,
         behaviour_probs: b.behaviour_probs,
         episode_starts: b.episode_starts,
+        observations: b.observations,
+        visible: b.visible,
     }
 }
 

@@ -18,7 +18,7 @@
 //! `terminated` marks a true terminal state (no bootstrap); `truncated` marks the horizon
 //! cut. An environment reports both, and both travel with the trajectory.
 
-use protocol::{EnvSpec, StreamRng};
+use protocol::{EnvSpec, NO_OBSERVATION, StreamRng};
 
 /// The random stream an environment draws from.
 pub type EnvRng = StreamRng;
@@ -35,6 +35,39 @@ impl Step {
     /// Whether the episode is over, for either reason.
     pub fn done(&self) -> bool {
         self.terminated || self.truncated
+    }
+}
+
+/// The symbols of the observation an env's input shows newest, as its spec declares them
+/// (`protocol::SymbolSpec`): what the exploration models count, without reading the input.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Symbol {
+    /// In `0..symbols.observations`, or [`NO_OBSERVATION`] before anything is observed (an
+    /// episode's first step only).
+    pub observation: u32,
+    /// The fully observed part of the state, in `0..symbols.visible` (0 when there is none).
+    pub visible: u32,
+}
+
+impl Symbol {
+    /// Nothing observed (and what an env without symbols gives).
+    pub const NONE: Symbol = Symbol {
+        observation: NO_OBSERVATION,
+        visible: 0,
+    };
+
+    /// Observation `observation`, no visible part.
+    pub fn observation(observation: u32) -> Self {
+        Self {
+            observation,
+            visible: 0,
+        }
+    }
+}
+
+impl Default for Symbol {
+    fn default() -> Self {
+        Self::NONE
     }
 }
 
@@ -64,6 +97,13 @@ pub trait Env: Send {
 
     /// Writes the policy input (length `input_dim`) for the current state and history.
     fn write_input(&self, input: &mut [f32]);
+
+    /// The symbol of the observation [`Env::write_input`] shows newest (after `reset`, the
+    /// initial one; after each `step`, the one it emitted), as `spec().symbols` declares
+    /// them. An env that declares no symbols keeps the default, [`Symbol::NONE`].
+    fn symbol(&self) -> Symbol {
+        Symbol::NONE
+    }
 }
 
 /// Counts the steps of an episode and says when the horizon cuts it.

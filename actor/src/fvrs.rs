@@ -8,10 +8,10 @@
 
 use std::sync::Arc;
 
-use protocol::{Draw, EnvSpec};
+use protocol::{Draw, EnvSpec, SymbolSpec};
 use serde::{Deserialize, Serialize};
 
-use crate::env::{Env, EnvRng, EpisodeClock, Step};
+use crate::env::{Env, EnvRng, EpisodeClock, Step, Symbol};
 use crate::history::History;
 use crate::rocks::{RockGrid, RockState, action};
 
@@ -86,6 +86,14 @@ impl Fvrs {
             horizon,
             reward_scale,
             options: String::new(),
+            // A k-bit reading (the true states in `full`), no action in the input, the
+            // robot's cell fully observed.
+            symbols: SymbolSpec {
+                observations: 1 << grid.k(),
+                visible: (grid.n() * grid.n()) as u32,
+                window: rows as u32,
+                actions_shown: false,
+            },
         }
     }
 
@@ -162,6 +170,19 @@ impl Env for Fvrs {
 
     fn legal_actions(&self, legal: &mut [bool]) {
         self.grid.legal_moves(&self.state, legal);
+    }
+
+    fn symbol(&self) -> Symbol {
+        let observation = match self.variant {
+            Variant::Full => self.state.readable_good(),
+            // Every step of an episode but a terminal one reads, and the reset reads too:
+            // the newest reading is always there.
+            Variant::Noise => self.readings.newest_first().next().unwrap_or(0),
+        };
+        Symbol {
+            observation,
+            visible: self.grid.cell_symbol(&self.state),
+        }
     }
 
     fn write_input(&self, input: &mut [f32]) {

@@ -21,6 +21,6 @@ pub mod sampler;
 pub mod serve;
 pub mod vec_env;
 
-pub use env::{Env, EnvRng, EpisodeClock, Step};
+pub use env::{Env, EnvRng, EpisodeClock, Step, Symbol};
 pub use registry::{AnyEnv, ENV_IDS, EnvConfig, EnvError, make_env};
 pub use vec_env::{CopyStep, VecEnv};

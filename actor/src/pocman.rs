@@ -315,6 +315,13 @@ impl Pocman {
             horizon,
             reward_scale,
             options: String::new(),
+            // The 10 observation bits as one symbol, shown with the action that led to it.
+            symbols: protocol::SymbolSpec {
+                observations: 1 << OBSERVATION_BITS,
+                visible: 0,
+                window: history_length as u32,
+                actions_shown: true,
+            },
         }
     }
 
@@ -663,6 +670,10 @@ impl Env for Pocman {
         for (d, l) in legal.iter_mut().enumerate().take(N_ACTIONS) {
             *l = self.maze.next[p][d] != NO_CELL;
         }
+    }
+
+    fn symbol(&self) -> crate::env::Symbol {
+        crate::env::Symbol::observation(u32::from(self.last_observation()))
     }
 
     fn write_input(&self, input: &mut [f32]) {

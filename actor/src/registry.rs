@@ -133,6 +133,10 @@ impl Env for AnyEnv {
     fn write_input(&self, input: &mut [f32]) {
         dispatch!(self, e => e.write_input(input))
     }
+    #[inline]
+    fn symbol(&self) -> crate::env::Symbol {
+        dispatch!(self, e => e.symbol())
+    }
 }
 
 /// The family an id names, with its grid size where it has one.

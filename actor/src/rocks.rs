@@ -304,6 +304,12 @@ impl RockGrid {
 
     /// Writes the one-hot x (n values) then one-hot y (n values) into `out[0..2n]`.
     #[inline]
+    /// The robot's cell as one symbol, `x n + y` (the visible part of the state the
+    /// exploration models count; `docs/algorithms.md` Section 6.2).
+    pub fn cell_symbol(&self, s: &RockState) -> u32 {
+        (s.x * self.n() + s.y) as u32
+    }
+
     pub fn write_position(&self, s: &RockState, out: &mut [f32]) {
         let n = self.n();
         out[..2 * n].fill(0.0);

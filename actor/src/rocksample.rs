@@ -7,9 +7,9 @@
 
 use std::sync::Arc;
 
-use protocol::{Draw, EnvSpec};
+use protocol::{Draw, EnvSpec, NO_OBSERVATION, SymbolSpec};
 
-use crate::env::{Env, EnvRng, EpisodeClock, Step};
+use crate::env::{Env, EnvRng, EpisodeClock, Step, Symbol};
 use crate::history::History;
 use crate::rocks::{RockGrid, RockState, action};
 
@@ -67,6 +67,14 @@ impl RockSample {
             horizon,
             reward_scale,
             options: String::new(),
+            // Check's result (0 none, 1 bad, 2 good) with the action that led to it; the
+            // robot's cell fully observed; nothing observed at reset.
+            symbols: SymbolSpec {
+                observations: 3,
+                visible: (grid.n() * grid.n()) as u32,
+                window: history_length as u32,
+                actions_shown: true,
+            },
         }
     }
 
@@ -131,6 +139,21 @@ impl Env for RockSample {
         self.grid.legal_moves(s, legal);
         for rock in 0..self.grid.k() {
             legal[action::CHECK_BASE + rock] = s.collected & (1 << rock) == 0;
+        }
+    }
+
+    fn symbol(&self) -> Symbol {
+        let newest = self.history.newest_first().next().unwrap_or_default();
+        let observation = match (newest.action, newest.observation) {
+            // The reset row: nothing observed yet (its input row is all zeros).
+            (None, _) => NO_OBSERVATION,
+            (Some(_), 0) => 0,
+            (Some(_), o) if o < 0 => 1,
+            (Some(_), _) => 2,
+        };
+        Symbol {
+            observation,
+            visible: self.grid.cell_symbol(&self.state),
         }
     }
 

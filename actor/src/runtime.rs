@@ -7,7 +7,17 @@ use std::time::Duration;
 use protocol::transport::{ActorTransport, TransportError, WorkReply};
 
 use crate::env::Env;
-use crate::sampler::SlotSampler;
+use crate::sampler::{EnvFault, SlotSampler};
+
+/// Why an actor's loop stopped before the learner said so.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ActorError {
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// The env gave a step no batch may carry; nothing of the slot was sent.
+    #[error(transparent)]
+    Env(#[from] EnvFault),
+}
 
 /// How long each blocking call may wait before the loop looks around again.
 #[derive(Clone, Copy, Debug)]
@@ -60,7 +70,18 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
     sampler: &mut SlotSampler<E>,
     actor_id: u32,
     timeouts: ActorTimeouts,
-) -> Result<ActorReport, TransportError> {
+) -> Result<ActorReport, ActorError> {
+    run_actor_with(transport, sampler, actor_id, timeouts, &mut |_| {})
+}
+
+/// [`run_actor`], calling `on_slot` with the report after every slot sent.
+pub fn run_actor_with<T: ActorTransport, E: Env + Clone>(
+    transport: &mut T,
+    sampler: &mut SlotSampler<E>,
+    actor_id: u32,
+    timeouts: ActorTimeouts,
+    on_slot: &mut dyn FnMut(&ActorReport),
+) -> Result<ActorReport, ActorError> {
     let mut report = ActorReport::default();
     let mut silence = Silence::default();
     loop {
@@ -71,7 +92,8 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
             return Err(TransportError::Disconnected(format!(
                 "no answer from the learner for {} s",
                 timeouts.learner_silence.as_secs()
-            )));
+            ))
+            .into());
         }
         let item = match answer {
             None => continue,
@@ -96,7 +118,8 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
                     return Err(TransportError::Disconnected(format!(
                         "weights version {} never came",
                         item.policy_version
-                    )));
+                    ))
+                    .into());
                 }
             };
             sampler
@@ -112,13 +135,15 @@ pub fn run_actor<T: ActorTransport, E: Env + Clone>(
         {
             return Err(TransportError::Other(format!(
                 "work answer: candidates up to {end}, the weights hold {held}"
-            )));
+            ))
+            .into());
         }
-        sampler.sample(&item, actor_id);
+        sampler.sample(&item, actor_id)?;
         let shape = sampler.shape();
         transport.send_batch_with(shape, &mut |out| sampler.write(out))?;
         report.slots += 1;
         report.steps += shape.n_steps as u64;
+        on_slot(&report);
     }
 }
 
@@ -165,7 +190,7 @@ mod tests {
         }
     }
 
-    fn serve(silent: usize, first_wait: Duration) -> Result<ActorReport, TransportError> {
+    fn serve(silent: usize, first_wait: Duration) -> Result<ActorReport, ActorError> {
         let env = make_env(&EnvConfig::new("fvrs-5-5-full")).unwrap();
         let spec = env.spec().clone();
         let net = Network::new(&NetworkConfig::default(), spec.input_dim, spec.n_actions).unwrap();

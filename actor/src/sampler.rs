@@ -12,7 +12,7 @@ use protocol::network::RowScratch;
 use protocol::transport::{BatchShape, SlotBatchMut, Weights, WorkItem};
 use protocol::{BatchMeta, Draw, Network, stream_rng};
 
-use crate::env::Env;
+use crate::env::{Env, Symbol};
 use crate::vec_env::{CopyStep, VecEnv};
 
 /// Stream purposes below a copy's path.
@@ -29,10 +29,14 @@ struct Staging {
     truncated: Vec<u8>,
     behaviour_probs: Vec<f32>,
     episode_starts: Vec<u32>,
+    observations: Vec<u32>,
+    visible: Vec<u32>,
 }
 
 impl Staging {
     fn clear(&mut self) {
+        self.observations.clear();
+        self.visible.clear();
         self.inputs.clear();
         self.actions.clear();
         self.rewards.clear();
@@ -45,6 +49,63 @@ impl Staging {
     fn steps(&self) -> usize {
         self.actions.len()
     }
+
+    /// Records one step (`input` the row the action was chosen on, `symbol` its symbols),
+    /// after checking what the env gave: a step the learner would refuse stops here, named.
+    #[allow(clippy::too_many_arguments)]
+    fn push(
+        &mut self,
+        spec: &protocol::EnvSpec,
+        copy: usize,
+        input: &[f32],
+        symbol: Symbol,
+        action: usize,
+        step: crate::env::Step,
+        prob: f32,
+    ) -> Result<(), EnvFault> {
+        let first = self.episode_starts.last() == Some(&(self.steps() as u32));
+        let fault = |what: String| EnvFault {
+            env: spec.id.clone(),
+            copy,
+            episode: self.episode_starts.len() - 1,
+            step: self.steps() - *self.episode_starts.last().unwrap_or(&0) as usize,
+            what,
+        };
+        if !step.reward.is_finite() {
+            return Err(fault(format!("reward {} is not finite", step.reward)));
+        }
+        if let Some(i) = input.iter().position(|v| !v.is_finite()) {
+            return Err(fault(format!("input value {i} is {}", input[i])));
+        }
+        if let Some(what) = spec
+            .symbols
+            .check_step(symbol.observation, symbol.visible, first)
+        {
+            return Err(fault(what));
+        }
+        self.inputs.extend_from_slice(input);
+        self.actions.push(action as u32);
+        self.rewards.push(step.reward);
+        self.terminated.push(u8::from(step.terminated));
+        self.truncated.push(u8::from(step.truncated));
+        self.behaviour_probs.push(prob);
+        self.observations.push(symbol.observation);
+        self.visible.push(symbol.visible);
+        Ok(())
+    }
+}
+
+/// An env gave something no batch may carry: the actor stops with this line.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("env `{env}`, copy {copy}, episode {episode}, step {step}: {what}")]
+pub struct EnvFault {
+    pub env: String,
+    pub copy: usize,
+    /// The copy's episode in this slot, from 0.
+    pub episode: usize,
+    /// The step within that episode, from 0.
+    pub step: usize,
+    pub what: String,
 }
 
 /// Samples slots for one environment and one network; reuses its buffers across slots.
@@ -146,19 +207,26 @@ impl<E: Env + Clone> SlotSampler<E> {
     }
 
     /// Samples the slot `item` names with the current weights; then [`Self::shape`] and
-    /// [`Self::write`] hand the result over.
-    pub fn sample(&mut self, item: &WorkItem, actor_id: u32) {
+    /// [`Self::write`] hand the result over. A step the env got wrong (a reward or input
+    /// that is not finite, a symbol its spec does not declare) stops the slot with its
+    /// [`EnvFault`]; nothing of it may be sent.
+    pub fn sample(&mut self, item: &WorkItem, actor_id: u32) -> Result<(), EnvFault> {
+        self.meta = BatchMeta {
+            actor_id,
+            policy_version: self.policy_version.unwrap_or(0),
+            iteration: item.iteration,
+            slot: item.slot,
+        };
         if let Some((begin, end)) = item.candidates {
-            self.sample_candidates(item, begin, end, actor_id);
-            return;
+            return self.sample_candidates(item, begin, end);
         }
-        self.sample_steps(item, actor_id);
+        self.sample_steps(item)
     }
 
     /// Evolution strategies: one whole episode for each candidate `begin..end`, candidate
     /// i stepping from the streams at `(seed, iteration, i, purpose)` with its own
     /// parameters. Episodes are staged in candidate order.
-    fn sample_candidates(&mut self, item: &WorkItem, begin: u32, end: u32, actor_id: u32) {
+    fn sample_candidates(&mut self, item: &WorkItem, begin: u32, end: u32) -> Result<(), EnvFault> {
         let p = self.network.n_params();
         let end = end.min(self.candidates_held() as u32);
         let begin = begin.min(end);
@@ -169,6 +237,7 @@ impl<E: Env + Clone> SlotSampler<E> {
         let mut input = vec![0.0f32; d];
         let mut probs = vec![0.0f64; a];
         let mut outcome = [CopyStep::default()];
+        let spec = self.env.spec().clone();
         for (k, candidate) in (begin..end).enumerate() {
             let path = |purpose| [item.iteration, u64::from(candidate), purpose];
             let mut policy_rng = stream_rng(item.seed, &path(POLICY_STREAM));
@@ -184,28 +253,19 @@ impl<E: Env + Clone> SlotSampler<E> {
             s.episode_starts.push(0);
             while env.active() > 0 {
                 env.write_inputs(&mut input);
+                let symbol = env.env(0).symbol();
                 self.network
                     .probabilities(params, &input, &mut self.scratch, &mut probs);
                 let action = sample_action(&probs, &mut policy_rng);
                 env.step(&[action], &mut outcome);
-                let step = outcome[0].step;
-                s.inputs.extend_from_slice(&input);
-                s.actions.push(action as u32);
-                s.rewards.push(step.reward);
-                s.terminated.push(u8::from(step.terminated));
-                s.truncated.push(u8::from(step.truncated));
-                s.behaviour_probs.push(probs[action] as f32);
+                let prob = probs[action] as f32;
+                s.push(&spec, k, &input, symbol, action, outcome[0].step, prob)?;
             }
         }
-        self.meta = BatchMeta {
-            actor_id,
-            policy_version: self.policy_version.unwrap_or(0),
-            iteration: item.iteration,
-            slot: item.slot,
-        };
+        Ok(())
     }
 
-    fn sample_steps(&mut self, item: &WorkItem, actor_id: u32) {
+    fn sample_steps(&mut self, item: &WorkItem) -> Result<(), EnvFault> {
         let p = self.network.n_params();
         if self.params.len() != p {
             // Gradient work after population weights cannot happen in one run; be safe.
@@ -231,13 +291,16 @@ impl<E: Env + Clone> SlotSampler<E> {
         let mut probs = vec![0.0f64; a];
         let mut actions = vec![0usize; copies];
         let mut picked = vec![0.0f32; copies];
+        let mut symbols = vec![Symbol::NONE; copies];
         let mut outcomes = vec![CopyStep::default(); copies];
+        let spec = self.env.spec().clone();
         while envs.active() > 0 {
             envs.write_inputs(&mut inputs);
             for c in 0..copies {
                 if !envs.is_active(c) {
                     continue;
                 }
+                symbols[c] = envs.env(c).symbol();
                 let x = &inputs[c * d..(c + 1) * d];
                 self.network
                     .probabilities(&self.params, x, &mut self.scratch, &mut probs);
@@ -258,23 +321,14 @@ impl<E: Env + Clone> SlotSampler<E> {
                     continue;
                 }
                 let s = &mut self.staging[c];
-                s.inputs.extend_from_slice(&inputs[c * d..(c + 1) * d]);
-                s.actions.push(actions[c] as u32);
-                s.rewards.push(out.step.reward);
-                s.terminated.push(u8::from(out.step.terminated));
-                s.truncated.push(u8::from(out.step.truncated));
-                s.behaviour_probs.push(picked[c]);
+                let row = &inputs[c * d..(c + 1) * d];
+                s.push(&spec, c, row, symbols[c], actions[c], out.step, picked[c])?;
                 if out.episode_length.is_some() && envs.is_active(c) {
                     s.episode_starts.push(s.steps() as u32);
                 }
             }
         }
-        self.meta = BatchMeta {
-            actor_id,
-            policy_version: self.policy_version.unwrap_or(0),
-            iteration: item.iteration,
-            slot: item.slot,
-        };
+        Ok(())
     }
 
     /// The size of the slot just sampled.
@@ -300,6 +354,8 @@ impl<E: Env + Clone> SlotSampler<E> {
             out.terminated[step..step + n].copy_from_slice(&s.terminated);
             out.truncated[step..step + n].copy_from_slice(&s.truncated);
             out.behaviour_probs[step..step + n].copy_from_slice(&s.behaviour_probs);
+            out.observations[step..step + n].copy_from_slice(&s.observations);
+            out.visible[step..step + n].copy_from_slice(&s.visible);
             for (o, &start) in out.episode_starts[episode..]
                 .iter_mut()
                 .zip(&s.episode_starts)
@@ -389,7 +445,7 @@ mod tests {
                 params: params.into(),
             })
             .unwrap();
-        sampler.sample(&item, 9);
+        sampler.sample(&item, 9).unwrap();
         let learner = InProcessLearner::new();
         let mut actor = learner.connect(9);
         let shape = sampler.shape();
@@ -536,7 +592,7 @@ mod tests_support {
             seed,
             candidates: None,
         };
-        sampler.sample(&item, 0);
+        sampler.sample(&item, 0).unwrap();
         let mut learner = InProcessLearner::new();
         let mut actor = learner.connect(0);
         actor
@@ -570,6 +626,161 @@ mod more_tests {
                     .validate()
                     .unwrap_or_else(|e| panic!("{id} seed {seed}: {e}"));
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod symbol_tests {
+    use super::tests_support::*;
+    use protocol::NO_OBSERVATION;
+
+    /// The code of `bits` values, bit i set where value i is +1.
+    fn code(bits: &[f32]) -> u32 {
+        bits.iter()
+            .enumerate()
+            .fold(0, |c, (i, &v)| c | (u32::from(v > 0.0) << i))
+    }
+
+    /// Every built-in env's step symbols say what its input shows newest
+    /// (docs/environments.md Sections 2.1, 3.9, 4.1), and pass the spec's check.
+    #[test]
+    fn each_built_in_envs_symbols_are_its_newest_input_row() {
+        for id in [
+            "fvrs-5-5-full",
+            "fvrs-5-7-noise",
+            "pocman",
+            "rocksample-5-7",
+        ] {
+            let b = sampled_scaled(id, 2, 60, 3, 1.0);
+            let spec = crate::make_env(&crate::EnvConfig::new(id)).unwrap();
+            let symbols = crate::Env::spec(&spec).symbols;
+            assert!(symbols.declared(), "{id}");
+            b.view().validate_symbols(&symbols).unwrap();
+            let d = b.input_dim;
+            for t in 0..b.n_steps() {
+                let x = &b.inputs[t * d..(t + 1) * d];
+                let (obs, visible) = (b.observations[t], b.visible[t]);
+                match id {
+                    "pocman" => assert_eq!(obs, code(&x[..10]), "{id} step {t}"),
+                    "rocksample-5-7" => {
+                        let (cell, row) = (&x[..10], &x[10..23]);
+                        let hot = |p: &[f32]| p.iter().position(|&v| v > 0.5).unwrap();
+                        assert_eq!(visible as usize, hot(&cell[..5]) * 5 + hot(&cell[5..]));
+                        let expected = match row[0] {
+                            v if v > 0.0 => 2,
+                            v if v < 0.0 => 1,
+                            _ if row.iter().all(|&v| v == 0.0) => NO_OBSERVATION,
+                            _ => 0,
+                        };
+                        assert_eq!(obs, expected, "{id} step {t}");
+                    }
+                    _ => {
+                        let (n, k) = if id.contains("5-5") { (5, 5) } else { (5, 7) };
+                        let hot = |p: &[f32]| p.iter().position(|&v| v > 0.5).unwrap();
+                        assert_eq!(visible as usize, hot(&x[..n]) * n + hot(&x[n..2 * n]));
+                        assert_eq!(obs, code(&x[2 * n..2 * n + k]), "{id} step {t}");
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod fault_tests {
+    use super::*;
+    use crate::env::{EnvRng, Step};
+    use crate::registry::{AnyEnv, EnvConfig, make_env};
+    use protocol::NetworkConfig;
+
+    /// FVRS with one thing wrong from its third step on.
+    #[derive(Clone)]
+    struct Broken {
+        inner: AnyEnv,
+        steps: usize,
+        fault: &'static str,
+    }
+
+    impl Env for Broken {
+        fn spec(&self) -> &protocol::EnvSpec {
+            self.inner.spec()
+        }
+        fn reset(&mut self, rng: &mut EnvRng) {
+            self.steps = 0;
+            self.inner.reset(rng);
+        }
+        fn step(&mut self, action: usize, rng: &mut EnvRng) -> Step {
+            self.steps += 1;
+            let mut step = self.inner.step(action, rng);
+            if self.fault == "nan" && self.steps == 3 {
+                step.reward = f32::NAN;
+            }
+            step
+        }
+        fn write_input(&self, input: &mut [f32]) {
+            self.inner.write_input(input);
+            if self.fault == "inf" && self.steps == 2 {
+                input[4] = f32::INFINITY;
+            }
+        }
+        fn symbol(&self) -> Symbol {
+            let mut s = self.inner.symbol();
+            if self.fault == "symbol" && self.steps == 2 {
+                s.observation = 999;
+            }
+            if self.fault == "visible" && self.steps == 2 {
+                s.visible = 25;
+            }
+            s
+        }
+    }
+
+    #[test]
+    fn a_step_the_env_got_wrong_stops_the_slot_naming_env_step_and_fault() {
+        for (fault, said) in [
+            ("nan", "step 2: reward NaN is not finite"),
+            ("inf", "step 2: input value 4 is inf"),
+            (
+                "symbol",
+                "step 2: observation symbol 999 outside the alphabet 0..128",
+            ),
+            ("visible", "step 2: visible symbol 25 outside 0..25"),
+        ] {
+            let env = Broken {
+                inner: make_env(&EnvConfig::new("fvrs-5-7-noise")).unwrap(),
+                steps: 0,
+                fault,
+            };
+            let net = Network::new(&NetworkConfig::default(), 115, 5).unwrap();
+            let params: Vec<f32> = net
+                .init(&mut stream_rng(1, &[]))
+                .iter()
+                .map(|&p| p as f32)
+                .collect();
+            let mut sampler = SlotSampler::new(env, net);
+            sampler
+                .set_weights(&Weights {
+                    policy_version: 1,
+                    iteration: 0,
+                    n_candidates: 1,
+                    params: params.into(),
+                })
+                .unwrap();
+            let item = WorkItem {
+                iteration: 0,
+                policy_version: 1,
+                slot: 0,
+                copies: 1,
+                steps_per_copy: 40,
+                seed: 2,
+                candidates: None,
+            };
+            let e = sampler.sample(&item, 0).unwrap_err().to_string();
+            assert!(
+                e.starts_with("env `fvrs-5-7-noise`, copy 0, episode ") && e.contains(said),
+                "{fault}: {e}"
+            );
         }
     }
 }

@@ -15,7 +15,12 @@ use protocol::transport::iceoryx::{IceoryxActor, Limits, leave_run};
 use protocol::{Network, spec_hash};
 
 use crate::env::Env;
-use crate::runtime::{ActorReport, ActorTimeouts, run_actor};
+use crate::runtime::{ActorError, ActorReport, ActorTimeouts, run_actor_with};
+
+/// What an actor process writes to its standard error once it has sent its first slot: the
+/// launcher reads it to tell an actor that died after doing work (restarted however often)
+/// from one that cannot work at all (given up after a few tries).
+pub const FIRST_SLOT_LINE: &str = "actor: first slot sent";
 use crate::sampler::SlotSampler;
 
 /// How long to wait for a learner, and the run's transport limits.
@@ -42,6 +47,9 @@ impl Default for ServeOptions {
 pub enum ServeError {
     #[error(transparent)]
     Transport(#[from] TransportError),
+    /// The env gave a step no batch may carry.
+    #[error(transparent)]
+    Env(#[from] crate::sampler::EnvFault),
     #[error("no learner described run `{run_id}` within {seconds} s")]
     NoLearner { run_id: String, seconds: u64 },
     #[error(
@@ -76,12 +84,22 @@ pub fn serve<E: Env + Clone>(
     let served = (|| {
         let (mut end, network) = connect(env.spec(), run_id, actor_id, &options)?;
         let mut sampler = SlotSampler::new(env, network);
-        Ok(run_actor(
+        let mut first = |report: &ActorReport| {
+            if report.slots == 1 {
+                eprintln!("{FIRST_SLOT_LINE}");
+            }
+        };
+        run_actor_with(
             &mut end,
             &mut sampler,
             actor_id,
             options.timeouts,
-        )?)
+            &mut first,
+        )
+        .map_err(|e| match e {
+            ActorError::Transport(e) => ServeError::Transport(e),
+            ActorError::Env(e) => ServeError::Env(e),
+        })
     })();
     leave_run(run_id);
     served

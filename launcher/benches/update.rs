@@ -131,13 +131,13 @@ fn exploration(c: &mut Criterion) {
             };
             let mut warm = Exploration::new(&settings, &spec).unwrap().unwrap();
             for b in &batches[..10] {
-                warm.bonuses(&b.inputs, &b.actions, spec.input_dim);
+                warm.bonuses(b);
             }
             let last = &batches[10];
             group.bench_function(format!("{model:?}/{env}"), |b| {
                 b.iter_batched(
                     || warm.clone(),
-                    |mut m| m.bonuses(&last.inputs, &last.actions, spec.input_dim),
+                    |mut m| m.bonuses(last),
                     criterion::BatchSize::LargeInput,
                 )
             });

@@ -79,6 +79,7 @@ failures!(
     learner::checkpoint::CheckpointError,
     learner::driver::LearnerError,
     protocol::transport::TransportError,
+    actor::runtime::ActorError,
     learner::service::ServiceError,
     actor::EnvError,
     protocol::network::NetworkError,

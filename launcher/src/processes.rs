@@ -2,8 +2,10 @@
 //!
 //! The launcher writes the run's resolved config, starts `learner --run-id R --config FILE`
 //! and `actor --run-id R --actor-id i --config FILE` (or the user's `--actor-cmd`), restarts
-//! an actor that dies (with backoff, at most [`RestartPolicy::max_in_window`] times within a
-//! window, as process supervisors do), fails the run when no actor is left, and when the
+//! an actor that dies (with backoff; an actor that had sent a slot since its last start is
+//! restarted however often, one that had not is given up after
+//! [`RestartPolicy::max_fruitless`] such starts in a row), fails the run when no actor is
+//! left (quoting the last line the actor wrote), and when the
 //! learner exits stops the actors, removes the run's shared memory and returns the learner's
 //! exit status.
 
@@ -15,13 +17,18 @@ use std::time::{Duration, Instant};
 
 use learner::metrics::ProgressLine;
 
-/// When a dead actor is started again. A rate rather than a budget: a long run survives
-/// sporadic crashes, an actor that cannot run at all gives up within seconds.
+/// When a dead process is started again. Actors are judged by progress: one killed after it
+/// had sent a slot is restarted however often (a chaos run, a machine's OOM killer), one
+/// that cannot work (a broken env, a bad command) is given up after `max_fruitless` starts
+/// in a row that sent nothing. A helper without slots (a gateway) is judged by rate.
 #[derive(Clone, Copy, Debug)]
 pub struct RestartPolicy {
-    /// Restarts of one actor allowed within `window`; one more and it is left dead.
+    /// Restarts of a helper allowed within `window`; one more and it is left dead.
     pub max_in_window: usize,
     pub window: Duration,
+    /// Restarts of an actor in a row after which it had sent no slot; one more death
+    /// without a slot and it is left dead.
+    pub max_fruitless: usize,
     /// The wait before the first restart in a window, doubled for each further one.
     pub first_backoff: Duration,
     pub max_backoff: Duration,
@@ -32,6 +39,7 @@ impl Default for RestartPolicy {
         Self {
             max_in_window: 5,
             window: Duration::from_secs(60),
+            max_fruitless: 2,
             first_backoff: Duration::from_millis(100),
             max_backoff: Duration::from_secs(5),
         }
@@ -56,9 +64,41 @@ impl RestartPolicy {
         if recent.len() >= self.max_in_window {
             return None;
         }
-        let doubled = self.first_backoff.saturating_mul(1 << recent.len().min(20));
-        Some(doubled.min(self.max_backoff))
+        Some(self.backoff(recent.len()))
     }
+
+    /// The wait before a restart that follows `earlier` ones.
+    fn backoff(&self, earlier: usize) -> Duration {
+        let doubled = self.first_backoff.saturating_mul(1 << earlier.min(20));
+        doubled.min(self.max_backoff)
+    }
+
+    /// After an actor's death that ended `fruitless` starts in a row without a slot (this
+    /// one included; 0 when it had sent one): the wait before its restart, or `None` when
+    /// it is given up.
+    pub fn next_actor(&self, fruitless: usize) -> Option<Duration> {
+        if fruitless > self.max_fruitless {
+            return None;
+        }
+        Some(self.backoff(fruitless.saturating_sub(1)))
+    }
+}
+
+/// What an actor's log says of its latest start: whether it sent a slot
+/// (`actor::serve::FIRST_SLOT_LINE`), and the last line it wrote.
+fn latest_start(log: &Path) -> (bool, Option<String>) {
+    let Ok(text) = std::fs::read_to_string(log) else {
+        return (false, None);
+    };
+    let start = text.rfind("\n--- ").map_or(0, |i| i + 1);
+    let lines: Vec<&str> = text[start..]
+        .lines()
+        .skip(1)
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    let worked = lines.contains(&actor::serve::FIRST_SLOT_LINE);
+    (worked, lines.last().map(|l| l.to_string()))
 }
 
 /// How long the learner may run on once every actor has exited cleanly (it tells them to
@@ -93,8 +133,8 @@ pub fn new_run_id() -> String {
 struct ActorProcess {
     id: u32,
     child: Child,
-    /// Times of this actor's restarts within the policy's window.
-    recent: std::collections::VecDeque<Instant>,
+    /// Starts in a row that ended without sending a slot.
+    fruitless: usize,
     /// A restart waiting out its backoff.
     restart_at: Option<Instant>,
     finished: bool,
@@ -514,7 +554,7 @@ impl<'a> Team<'a> {
                 Ok(ActorProcess {
                     id,
                     child: spawn_actor(&bin, run_id, id, &config, dir)?,
-                    recent: std::collections::VecDeque::new(),
+                    fruitless: 0,
                     restart_at: None,
                     finished: false,
                     gave_up: None,
@@ -549,7 +589,6 @@ impl<'a> Team<'a> {
             if let Some(at) = a.restart_at {
                 if now >= at {
                     a.restart_at = None;
-                    a.recent.push_back(now);
                     self.restarts += 1;
                     a.child = spawn_actor(&self.bin, self.run_id, a.id, &config, self.dir)?;
                     self.pids.push(a.child.id());
@@ -563,25 +602,35 @@ impl<'a> Team<'a> {
                 a.finished = true;
                 continue;
             }
-            match policy.next(&mut a.recent, now) {
+            let log = self.dir.join(format!("actor-{}.log", a.id));
+            let (worked, last_line) = latest_start(&log);
+            a.fruitless = if worked { 0 } else { a.fruitless + 1 };
+            let said = last_line.map_or(String::new(), |l| format!("; it said: {l}"));
+            match policy.next_actor(a.fruitless) {
                 Some(wait) => {
                     on_report(Report::Notice(&format!(
-                        "actor {} exited ({status}); restarting it in {:.1} s ({} of {} within {} s)",
+                        "actor {} exited ({status}){said}; restarting it in {:.1} s{}",
                         a.id,
                         wait.as_secs_f64(),
-                        a.recent.len() + 1,
-                        policy.max_in_window,
-                        policy.window.as_secs()
+                        if worked {
+                            String::new()
+                        } else {
+                            format!(
+                                " (start {} of {} that sent no slot)",
+                                a.fruitless,
+                                policy.max_fruitless + 1
+                            )
+                        }
                     )));
                     a.restart_at = Some(now + wait);
                 }
                 None => {
                     let why = format!(
-                        "actor {} exited ({status}) {} times within {} s (see {})",
+                        "actor {} exited ({status}) {} times in a row without sending a slot \
+                         (see {}){said}",
                         a.id,
-                        policy.max_in_window + 1,
-                        policy.window.as_secs(),
-                        self.dir.join(format!("actor-{}.log", a.id)).display()
+                        a.fruitless,
+                        log.display()
                     );
                     on_report(Report::Notice(&format!("{why}; it is not restarted again")));
                     a.gave_up = Some(why);
@@ -621,6 +670,55 @@ impl<'a> Team<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_actor_that_works_is_restarted_always_and_one_that_cannot_a_few_times() {
+        let policy = RestartPolicy::default();
+        // Deaths after doing work never use up the budget.
+        assert!((0..1000).all(|_| policy.next_actor(0) == Some(policy.first_backoff)));
+        // Deaths without a slot back off and end the actor after max_fruitless restarts.
+        let waits: Vec<_> = (1..=4).map(|n| policy.next_actor(n)).collect();
+        assert_eq!(
+            waits,
+            [
+                Some(policy.first_backoff),
+                Some(policy.first_backoff * 2),
+                None,
+                None
+            ]
+        );
+    }
+
+    #[test]
+    fn the_log_of_the_latest_start_says_whether_it_worked_and_its_last_line() {
+        let dir = testkit::ScratchDir::created("processes", "log");
+        let log = dir.join("actor-0.log");
+        std::fs::write(
+            &log,
+            format!(
+                "--- actor 0 started x ---\n{}\nerror: killed\n--- actor 0 started y ---\n\
+                 error: env `custom:x`, copy 0, episode 0, step 3: reward NaN is not finite\n\n",
+                actor::serve::FIRST_SLOT_LINE
+            ),
+        )
+        .unwrap();
+        let (worked, last) = latest_start(&log);
+        assert!(!worked);
+        assert_eq!(
+            last.as_deref(),
+            Some("error: env `custom:x`, copy 0, episode 0, step 3: reward NaN is not finite")
+        );
+        std::fs::write(
+            &log,
+            format!(
+                "--- actor 0 started x ---\n{}\n",
+                actor::serve::FIRST_SLOT_LINE
+            ),
+        )
+        .unwrap();
+        assert!(latest_start(&log).0);
+        assert_eq!(latest_start(&dir.join("none.log")), (false, None));
+    }
 
     #[test]
     fn restarts_back_off_and_stop_within_a_window_and_come_back_after_it() {

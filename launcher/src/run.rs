@@ -62,9 +62,8 @@ pub struct InProcessRun {
     actors: Vec<ActorThread>,
 }
 
-type ActorThread = std::thread::JoinHandle<
-    Result<actor::runtime::ActorReport, protocol::transport::TransportError>,
->;
+type ActorThread =
+    std::thread::JoinHandle<Result<actor::runtime::ActorReport, actor::runtime::ActorError>>;
 
 impl InProcessRun {
     /// Builds the learner and starts `actor_threads` actors.

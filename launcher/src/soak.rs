@@ -279,6 +279,7 @@ pub fn soak(options: &SoakOptions, stop: &AtomicBool) -> crate::Result<SoakRepor
     };
     let restarts = RestartPolicy {
         max_in_window: 1000,
+        max_fruitless: 1000,
         max_backoff: Duration::from_secs(1),
         ..RestartPolicy::default()
     };

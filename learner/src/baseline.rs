@@ -366,6 +366,8 @@ mod tests {
             truncated: vec![0; n],
             behaviour_probs: vec![0.5; n],
             episode_starts: vec![0],
+            observations: vec![protocol::NO_OBSERVATION; n],
+            visible: vec![0; n],
         };
         IterationBatch::assemble(&[slot.view()], None)
     }

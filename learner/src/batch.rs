@@ -17,6 +17,9 @@ pub struct IterationBatch {
     pub episode_starts: Vec<usize>,
     /// Whether each episode ended in a terminal state (rather than being truncated).
     pub terminated: Vec<bool>,
+    /// Each step's observation symbol and visible symbol (`protocol::SymbolSpec`).
+    pub observations: Vec<u32>,
+    pub visible: Vec<u32>,
 }
 
 impl IterationBatch {
@@ -44,6 +47,9 @@ impl IterationBatch {
                     .extend(slot.rewards[range.clone()].iter().map(|&r| f64::from(r)));
                 out.behaviour_probs
                     .extend_from_slice(&slot.behaviour_probs[range.clone()]);
+                out.observations
+                    .extend_from_slice(&slot.observations[range.clone()]);
+                out.visible.extend_from_slice(&slot.visible[range.clone()]);
                 out.terminated.push(slot.terminated[range.end - 1] != 0);
             }
         }
@@ -207,6 +213,8 @@ mod tests {
             truncated: vec![0; n],
             behaviour_probs: vec![0.5; n],
             episode_starts: Vec::new(),
+            observations: vec![protocol::NO_OBSERVATION; n],
+            visible: vec![0; n],
         };
         let mut start = 0;
         for &len in lengths {

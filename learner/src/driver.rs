@@ -217,7 +217,7 @@ fn returns(
     }
     let metrics = exploration.map(|model| {
         let started = std::time::Instant::now();
-        let (bonuses, metrics) = model.bonuses(&batch.inputs, &batch.actions, spec.input_dim);
+        let (bonuses, metrics) = model.bonuses(batch);
         for (r, b) in rewards.iter_mut().zip(&bonuses) {
             *r += b;
         }
@@ -750,6 +750,7 @@ pub(crate) mod tests {
             horizon: Some(10),
             reward_scale: 1.0,
             options: String::new(),
+            symbols: protocol::SymbolSpec::default(),
         };
         Learner::new(
             spec,

@@ -144,6 +144,7 @@ fn check_batch(
         ));
     }
     view.validate()
+        .and_then(|()| view.validate_symbols(&learner.spec().symbols))
         .map_err(|e| e.to_string())
         .and_then(|()| learner.check_behaviour(&view))
         .map_err(Fault::Slot)

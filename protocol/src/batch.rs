@@ -2,7 +2,8 @@
 //!
 //! A struct of arrays, so that the wire (a shared-memory sample) and the learner read the same
 //! layout without any encoding: `n_steps` rows of inputs, actions, rewards, flags and
-//! behaviour probabilities, plus the index of every episode's first step. Episodes are whole:
+//! behaviour probabilities, observation symbols, plus the index of every episode's first
+//! step. Episodes are whole:
 //! each one ends with exactly one `terminated` or `truncated` step, at its last row.
 //! [`SlotBatch`] owns its arrays; [`SlotBatchView`] borrows them (from a `SlotBatch` or, later,
 //! straight from shared memory) and checks them.
@@ -32,6 +33,11 @@ pub struct SlotBatch {
     pub behaviour_probs: Vec<f32>,
     /// Index of each episode's first step, ascending, starting at 0.
     pub episode_starts: Vec<u32>,
+    /// The symbol of the observation each step's input shows newest
+    /// ([`crate::NO_OBSERVATION`] for none; every step's when the spec declares no symbols).
+    pub observations: Vec<u32>,
+    /// The value of the env's fully observed part at each step (0 when it has none).
+    pub visible: Vec<u32>,
 }
 
 /// A slot's steps, borrowed.
@@ -47,6 +53,8 @@ pub struct SlotBatchView<'a> {
     pub truncated: &'a [u8],
     pub behaviour_probs: &'a [f32],
     pub episode_starts: &'a [u32],
+    pub observations: &'a [u32],
+    pub visible: &'a [u32],
 }
 
 /// What is wrong with a batch's content (its header is checked by the transport).
@@ -64,6 +72,8 @@ pub enum BatchError {
     NonFinite { step: usize, what: &'static str },
     #[error("episodes malformed: {0}")]
     Episodes(String),
+    #[error("step {step}: {what}")]
+    Symbol { step: usize, what: String },
 }
 
 impl SlotBatch {
@@ -85,6 +95,8 @@ impl SlotBatch {
             truncated: Vec::with_capacity(steps),
             behaviour_probs: Vec::with_capacity(steps),
             episode_starts: Vec::new(),
+            observations: Vec::with_capacity(steps),
+            visible: Vec::with_capacity(steps),
         }
     }
 
@@ -104,6 +116,8 @@ impl SlotBatch {
             truncated: &self.truncated,
             behaviour_probs: &self.behaviour_probs,
             episode_starts: &self.episode_starts,
+            observations: &self.observations,
+            visible: &self.visible,
         }
     }
 }
@@ -139,6 +153,8 @@ impl<'a> SlotBatchView<'a> {
             truncated: self.truncated.to_vec(),
             behaviour_probs: self.behaviour_probs.to_vec(),
             episode_starts: self.episode_starts.to_vec(),
+            observations: self.observations.to_vec(),
+            visible: self.visible.to_vec(),
         }
     }
 
@@ -151,6 +167,8 @@ impl<'a> SlotBatchView<'a> {
             ("terminated", self.terminated.len()),
             ("truncated", self.truncated.len()),
             ("behaviour_probs", self.behaviour_probs.len()),
+            ("observations", self.observations.len()),
+            ("visible", self.visible.len()),
         ];
         for (name, len) in lengths {
             if len != n {
@@ -236,6 +254,29 @@ impl<'a> SlotBatchView<'a> {
         }
         Ok(())
     }
+
+    /// Checks every step's symbols against the spec's declaration (after
+    /// [`SlotBatchView::validate`], which makes the episodes well formed).
+    pub fn validate_symbols(&self, symbols: &crate::SymbolSpec) -> Result<(), BatchError> {
+        let mut next_start = 0;
+        let mut e = 0;
+        for step in 0..self.n_steps() {
+            let first = step == next_start;
+            if first {
+                e += 1;
+                next_start = self
+                    .episode_starts
+                    .get(e)
+                    .map_or(usize::MAX, |&s| s as usize);
+            }
+            if let Some(what) =
+                symbols.check_step(self.observations[step], self.visible[step], first)
+            {
+                return Err(BatchError::Symbol { step, what });
+            }
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -255,6 +296,8 @@ mod tests {
             truncated: vec![0, 0, 0, 0, 1],
             behaviour_probs: vec![0.3, 0.3, 0.4, 0.5, 1.0],
             episode_starts: vec![0, 3],
+            observations: vec![crate::NO_OBSERVATION, 1, 0, 1, 1],
+            visible: vec![0; 5],
         }
     }
 
@@ -286,6 +329,12 @@ mod tests {
             ("Episodes", |b| b.terminated[2] = 0),
             ("Episodes", |b| b.truncated[1] = 1),
             ("Episodes", |b| b.terminated[4] = 1),
+            ("Lengths", |b| {
+                b.observations.pop();
+            }),
+            ("Lengths", |b| {
+                b.visible.push(0);
+            }),
         ];
         for (kind, f) in damage {
             let mut b = good();
@@ -293,5 +342,39 @@ mod tests {
             let err = b.view().validate().unwrap_err();
             assert!(format!("{err:?}").starts_with(kind), "{kind}: got {err:?}");
         }
+    }
+
+    #[test]
+    fn symbols_are_checked_step_by_step_against_the_declaration() {
+        let spec = crate::SymbolSpec {
+            observations: 2,
+            visible: 0,
+            window: 1,
+            actions_shown: true,
+        };
+        let b = good();
+        assert_eq!(b.view().validate_symbols(&spec), Ok(()));
+        for (step, value, want) in [
+            (1, 2, "outside the alphabet"),
+            (4, crate::NO_OBSERVATION, "first step"),
+        ] {
+            let mut bad = good();
+            bad.observations[step] = value;
+            let err = bad.view().validate_symbols(&spec).unwrap_err();
+            assert!(
+                matches!(&err, BatchError::Symbol { step: s, what } if *s == step && what.contains(want)),
+                "{err:?}"
+            );
+        }
+        // Episode 2 starts at step 3: "none" is allowed there.
+        let mut second = good();
+        second.observations[3] = crate::NO_OBSERVATION;
+        assert_eq!(second.view().validate_symbols(&spec), Ok(()));
+        // Without a declaration, only "none" and visible 0.
+        assert!(
+            b.view()
+                .validate_symbols(&crate::SymbolSpec::default())
+                .is_err()
+        );
     }
 }

@@ -29,4 +29,4 @@ pub use batch::{BatchError, BatchMeta, SlotBatch, SlotBatchView};
 pub use draw::{Chance, Draw};
 pub use network::{Network, NetworkConfig};
 pub use seeding::{StreamRng, stream_rng};
-pub use spec::{EnvSpec, SpecError, spec_hash};
+pub use spec::{EnvSpec, HASH_SCHEME, NO_OBSERVATION, SpecError, SymbolSpec, spec_hash};

@@ -28,6 +28,114 @@ pub struct EnvSpec {
     /// and a resumed run) that disagree on, say, the penalty refuse each other.
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub options: String,
+    /// What the env says of its observations (for the exploration models; nothing of the
+    /// policy depends on it). Absent when the env declares no symbols.
+    #[serde(default, skip_serializing_if = "SymbolSpec::is_none")]
+    pub symbols: SymbolSpec,
+}
+
+/// The symbol a step carries when nothing has been observed yet: an episode's first step
+/// of an env that observes nothing at reset (RockSample, Tiger). Any later step carries a
+/// symbol of the alphabet.
+pub const NO_OBSERVATION: u32 = u32::MAX;
+
+/// An env's declaration of its observations, in terms no consumer needs the env's input
+/// encoding to read: how many distinct observations there are, and what of them the policy
+/// input shows. Every step of a batch carries the symbol of the observation its input shows
+/// newest, and the value of the env's fully observed part, if it has one.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SymbolSpec {
+    /// Distinct observations (the alphabet); symbols are `0..observations`. 0: the env
+    /// gives no symbols (a continuous observation, or none declared).
+    pub observations: u32,
+    /// Distinct values of a fully observed part of the state, reported beside each
+    /// observation (a mixed-observability POMDP's visible variable: RockSample's and FVRS'
+    /// robot cell); 0 when there is none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub visible: u32,
+    /// How many of the latest observations the policy input shows (its history window).
+    pub window: u32,
+    /// Whether the input shows, beside each observation, the action that led to it.
+    pub actions_shown: bool,
+}
+
+fn is_zero(v: &u32) -> bool {
+    *v == 0
+}
+
+impl SymbolSpec {
+    /// No symbols declared.
+    pub fn is_none(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// Whether the env declares an observation alphabet.
+    pub fn declared(&self) -> bool {
+        self.observations > 0
+    }
+
+    /// Checks a declaration; `None` when it is usable.
+    fn problem(&self) -> Option<&'static str> {
+        if self.is_none() {
+            return None;
+        }
+        if self.observations == 0 {
+            return Some("symbols: a window, visible part or shown actions without observations");
+        }
+        if self.observations == NO_OBSERVATION {
+            return Some("symbols.observations must be below 2^32 - 1");
+        }
+        if self.window == 0 {
+            return Some("symbols.window must be at least 1");
+        }
+        if self.visible == NO_OBSERVATION {
+            return Some("symbols.visible must be below 2^32 - 1");
+        }
+        None
+    }
+
+    /// What is wrong with the symbols of step `step` (the `first` of its episode), if
+    /// anything: an observation outside the alphabet (or none past an episode's first step),
+    /// a visible value outside its range.
+    pub fn check_step(&self, observation: u32, visible: u32, first: bool) -> Option<String> {
+        if !self.declared() {
+            if observation != NO_OBSERVATION || visible != 0 {
+                return Some(format!(
+                    "observation symbol {} / visible {visible}, but the spec declares no symbols",
+                    show(observation)
+                ));
+            }
+            return None;
+        }
+        if observation == NO_OBSERVATION {
+            if !first {
+                return Some(
+                    "no observation symbol, which only an episode's first step may have".into(),
+                );
+            }
+        } else if observation >= self.observations {
+            return Some(format!(
+                "observation symbol {observation} outside the alphabet 0..{}",
+                self.observations
+            ));
+        }
+        if visible >= self.visible.max(1) {
+            return Some(format!(
+                "visible symbol {visible} outside 0..{}",
+                self.visible.max(1)
+            ));
+        }
+        None
+    }
+}
+
+fn show(observation: u32) -> String {
+    if observation == NO_OBSERVATION {
+        "none".into()
+    } else {
+        observation.to_string()
+    }
 }
 
 /// Why a spec is not usable.
@@ -70,17 +178,28 @@ impl EnvSpec {
         if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
             return fail("reward_scale must be finite and positive");
         }
+        if let Some(what) = self.symbols.problem() {
+            return fail(what);
+        }
         Ok(())
     }
 }
 
+/// The version of the spec hash's text (the wire protocol's when it was last changed).
+pub const HASH_SCHEME: u32 = 3;
+
 /// The fingerprint both sides check before they exchange weights and batches: the protocol
 /// version, the env's spec and the network's parameter layout, hashed (FNV-1a, 64 bits) over a
 /// canonical text. Equal hashes mean a weights vector means the same policy on both sides.
+///
+/// The symbols declaration does not enter it (it changes nothing of what the weights mean;
+/// the description's `[spec]` carries it, and actors must match that), and the text keeps
+/// the version of its scheme, [`HASH_SCHEME`], not the wire's: so the checkpoints made under
+/// protocol version 3 still resume.
 pub fn spec_hash(spec: &EnvSpec, network: &crate::Network) -> u64 {
     let mut text = format!(
         "cops|{}|{}|{}|{}|{:?}|{:?}|{:?}",
-        crate::wire::PROTOCOL_VERSION,
+        HASH_SCHEME,
         spec.id,
         spec.input_dim,
         spec.n_actions,
@@ -113,6 +232,12 @@ mod tests {
             horizon: Some(400),
             reward_scale: 1.0,
             options: String::new(),
+            symbols: SymbolSpec {
+                observations: 1024,
+                visible: 0,
+                window: 15,
+                actions_shown: true,
+            },
         }
     }
 
@@ -146,7 +271,10 @@ mod tests {
     #[test]
     fn each_broken_field_is_named_in_the_error() {
         type Breaker = fn(&mut EnvSpec);
-        let cases: [(Breaker, &str); 5] = [
+        let cases: [(Breaker, &str); 8] = [
+            (|s| s.symbols.window = 0, "symbols.window"),
+            (|s| s.symbols.observations = 0, "symbols"),
+            (|s| s.symbols.visible = NO_OBSERVATION, "symbols.visible"),
             (|s| s.input_dim = 0, "input_dim"),
             (|s| s.n_actions = 1, "n_actions"),
             (|s| s.discount = 1.5, "discount"),
@@ -159,5 +287,59 @@ mod tests {
             let err = spec.validate().unwrap_err().to_string();
             assert!(err.contains(field), "{err} should name {field}");
         }
+    }
+
+    #[test]
+    fn step_symbols_are_checked_against_the_declaration() {
+        let declared = pocman_like().symbols;
+        assert_eq!(declared.check_step(1023, 0, false), None);
+        assert_eq!(declared.check_step(NO_OBSERVATION, 0, true), None);
+        let cases = [
+            (
+                declared.check_step(1024, 0, false),
+                "outside the alphabet 0..1024",
+            ),
+            (declared.check_step(NO_OBSERVATION, 0, false), "first step"),
+            (
+                declared.check_step(3, 1, false),
+                "visible symbol 1 outside 0..1",
+            ),
+            (
+                SymbolSpec::default().check_step(3, 0, false),
+                "declares no symbols",
+            ),
+        ];
+        for (got, want) in cases {
+            let got = got.unwrap_or_default();
+            assert!(got.contains(want), "{got:?} should say {want:?}");
+        }
+        let rocks = SymbolSpec {
+            observations: 3,
+            visible: 25,
+            window: 15,
+            actions_shown: true,
+        };
+        assert_eq!(rocks.check_step(2, 24, false), None);
+        assert!(rocks.check_step(2, 25, false).is_some());
+    }
+
+    #[test]
+    fn the_symbols_declaration_leaves_the_hash_alone() {
+        let mlp = crate::Network::new(&crate::NetworkConfig::default(), 210, 4).unwrap();
+        let mut plain = pocman_like();
+        plain.symbols = SymbolSpec::default();
+        assert_eq!(spec_hash(&plain, &mlp), spec_hash(&pocman_like(), &mlp));
+    }
+
+    #[test]
+    fn a_spec_without_symbols_reads_and_writes_as_before() {
+        let mut plain = pocman_like();
+        plain.symbols = SymbolSpec::default();
+        let text = toml::to_string(&plain).unwrap();
+        assert!(!text.contains("symbols"), "{text}");
+        let back: EnvSpec = toml::from_str(&text).unwrap();
+        assert_eq!(back, plain);
+        let declared = toml::to_string(&pocman_like()).unwrap();
+        assert_eq!(toml::from_str::<EnvSpec>(&declared).unwrap(), pocman_like());
     }
 }

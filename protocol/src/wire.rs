@@ -10,8 +10,10 @@ use crate::EnvSpec;
 use crate::transport::{TransportError, WorkItem, WorkReply};
 
 /// The wire protocol's version; a peer with another one is refused. 3: the spec message
-/// carries the env's options (`CopsSpec.options`).
-pub const PROTOCOL_VERSION: u32 = 3;
+/// carries the env's options (`CopsSpec.options`). 4: the spec declares observation
+/// symbols and a batch carries each step's (`docs/wire-protocol.md`, "Changes since
+/// version 3").
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// The header of a weights message: `n_candidates` parameter vectors of `n_params` floats.
 #[derive(
@@ -38,7 +40,12 @@ pub(crate) enum Array {
     Truncated = 4,
     BehaviourProbs = 5,
     EpisodeStarts = 6,
+    Observations = 7,
+    Visible = 8,
 }
+
+/// The arrays of a batch.
+pub const BATCH_ARRAYS: usize = 9;
 
 /// The header of a trajectory batch; arrays start at the word offsets in `offsets`.
 #[derive(
@@ -59,8 +66,8 @@ pub struct BatchHeader {
     pub n_steps: u64,
     pub n_episodes: u64,
     /// Word offsets of inputs, actions, rewards, terminated, truncated, behaviour
-    /// probabilities and episode starts.
-    pub offsets: [u64; 7],
+    /// probabilities, episode starts, observation symbols and visible symbols.
+    pub offsets: [u64; BATCH_ARRAYS],
 }
 
 /// Bytes of an env id on the wire.
@@ -86,6 +93,12 @@ pub struct SpecMessage {
     pub id: [u8; MAX_ENV_ID],
     /// UTF-8, `options_len` bytes used; the rest zero.
     pub options: [u8; MAX_ENV_OPTIONS],
+    /// [`crate::SymbolSpec`]: the observation alphabet (0: no symbols), the visible part's
+    /// values, the input's window, whether it shows actions (0 or 1).
+    pub observation_symbols: u32,
+    pub visible_symbols: u32,
+    pub window: u32,
+    pub actions_shown: u32,
 }
 
 impl SpecMessage {
@@ -121,6 +134,10 @@ impl SpecMessage {
             options_len: text.len() as u32,
             id,
             options,
+            observation_symbols: spec.symbols.observations,
+            visible_symbols: spec.symbols.visible,
+            window: spec.symbols.window,
+            actions_shown: u32::from(spec.symbols.actions_shown),
         })
     }
 
@@ -140,6 +157,16 @@ impl SpecMessage {
             horizon: (self.horizon > 0).then_some(self.horizon.min(u64::from(u32::MAX)) as u32),
             reward_scale: self.reward_scale,
             options: options.to_string(),
+            symbols: crate::SymbolSpec {
+                observations: self.observation_symbols,
+                visible: self.visible_symbols,
+                window: self.window,
+                actions_shown: match self.actions_shown {
+                    0 => false,
+                    1 => true,
+                    other => return Err(format!("actions_shown is {other}, not 0 or 1")),
+                },
+            },
         };
         spec.validate().map_err(|e| e.to_string())?;
         Ok(spec)

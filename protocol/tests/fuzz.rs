@@ -10,7 +10,7 @@ use protocol::transport::iceoryx::{
     ANSWER_SHUTDOWN, ANSWER_WAIT, ANSWER_WORK, BatchHeader, MAX_ENV_ID, MAX_ENV_OPTIONS,
     SpecMessage, WorkAnswerMessage, batch_view,
 };
-use protocol::{EnvSpec, Network, NetworkConfig};
+use protocol::{EnvSpec, NO_OBSERVATION, Network, NetworkConfig, SymbolSpec};
 
 /// Cases per property: the parsers are cheap, so many.
 fn cases() -> ProptestConfig {
@@ -19,6 +19,14 @@ fn cases() -> ProptestConfig {
         ..ProptestConfig::default()
     }
 }
+
+/// The symbols [`encode`]'s batches declare.
+const SYMBOLS: SymbolSpec = SymbolSpec {
+    observations: 3,
+    visible: 0,
+    window: 2,
+    actions_shown: true,
+};
 
 /// A well-formed batch: `lengths` episodes of those many steps, laid out as the wire
 /// protocol says (arrays in fixed order, each starting on an 8-byte word).
@@ -33,8 +41,10 @@ fn encode(lengths: &[usize], input_dim: usize, n_actions: usize) -> (BatchHeader
         words(n),
         words(n * 4),
         words(lengths.len() * 4),
+        words(n * 4),
+        words(n * 4),
     ];
-    let mut offsets = [0u64; 7];
+    let mut offsets = [0u64; 9];
     let mut at = 0;
     for (o, s) in offsets.iter_mut().zip(sizes) {
         *o = at as u64;
@@ -57,6 +67,12 @@ fn encode(lengths: &[usize], input_dim: usize, n_actions: usize) -> (BatchHeader
             put(3, t, &[u8::from(k + 1 == len)]);
             put(4, t, &[0]);
             put(5, t, &0.5f32.to_le_bytes());
+            put(
+                7,
+                t,
+                &((t % SYMBOLS.observations as usize) as u32).to_le_bytes(),
+            );
+            put(8, t, &0u32.to_le_bytes());
             t += 1;
         }
     }
@@ -89,12 +105,14 @@ fn assert_well_formed(view: &SlotBatchView<'_>) {
         let last = view.episode(e).end - 1;
         assert!(view.terminated[last] + view.truncated[last] == 1);
     }
+    assert_eq!(view.observations.len(), n);
+    assert_eq!(view.visible.len(), n);
 }
 
 fn header_strategy() -> impl Strategy<Value = BatchHeader> {
     (
         (0u64..80, 0u64..20, 0u32..6, 0u32..5),
-        prop::array::uniform7(prop_oneof![0u64..200, any::<u64>()]),
+        prop::array::uniform9(prop_oneof![0u64..200, any::<u64>()]),
     )
         .prop_map(
             |((n_steps, n_episodes, input_dim, n_actions), offsets)| BatchHeader {
@@ -141,7 +159,7 @@ proptest! {
             0 => header.n_steps = value % 64,
             1 => header.n_episodes = value % 16,
             2 => header.input_dim = (value % 8) as u32,
-            3 => header.offsets[(value % 7) as usize] = value % 128,
+            3 => header.offsets[(value % 9) as usize] = value % 128,
             _ => {}
         }
         for (index, bit) in flips {
@@ -150,7 +168,24 @@ proptest! {
         }
         let view = batch_view(&header, &words);
         match view.validate() {
-            Ok(()) => assert_well_formed(&view),
+            Ok(()) => {
+                assert_well_formed(&view);
+                // Symbols: in the alphabet, "none" only first in an episode, or refused
+                // naming the step.
+                match view.validate_symbols(&SYMBOLS) {
+                    Ok(()) => {
+                        for e in 0..view.n_episodes() {
+                            for t in view.episode(e) {
+                                let o = view.observations[t];
+                                prop_assert!(o < SYMBOLS.observations
+                                    || (o == NO_OBSERVATION && t == view.episode(e).start));
+                                prop_assert_eq!(view.visible[t], 0);
+                            }
+                        }
+                    }
+                    Err(e) => prop_assert!(e.to_string().starts_with("step "), "{}", e),
+                }
+            }
             Err(e) => {
                 let text = e.to_string();
                 prop_assert!(
@@ -205,6 +240,12 @@ proptest! {
         discount in prop_oneof![0.0f64..1.5, any::<f64>()],
         horizon in any::<u64>(),
         reward_scale in any::<f64>(),
+        symbols in (
+            prop_oneof![0u32..5, any::<u32>()],
+            prop_oneof![0u32..5, any::<u32>()],
+            prop_oneof![0u32..5, any::<u32>()],
+            prop_oneof![0u32..3, any::<u32>()],
+        ),
     ) {
         let message = SpecMessage {
             protocol_version: 0,
@@ -218,6 +259,10 @@ proptest! {
             options_len,
             id: id.try_into().unwrap(),
             options: options.try_into().unwrap(),
+            observation_symbols: symbols.0,
+            visible_symbols: symbols.1,
+            window: symbols.2,
+            actions_shown: symbols.3,
         };
         if let Ok(spec) = message.decode() {
             prop_assert!(spec.validate().is_ok());
@@ -248,6 +293,7 @@ proptest! {
             horizon: Some(100),
             reward_scale: 1.0,
             options: String::new(),
+            symbols: SYMBOLS,
         };
         let network = [
             NetworkConfig::default(),

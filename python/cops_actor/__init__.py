@@ -8,6 +8,7 @@
 """
 
 from .streams import Stream, stream
-from .env import Env, EnvSpec, Tiger
+from .env import Env, EnvSpec, SymbolSpec, Tiger
+from .wire import NO_OBSERVATION
 
-__all__ = ["Stream", "stream", "Env", "EnvSpec", "Tiger"]
+__all__ = ["Stream", "stream", "Env", "EnvSpec", "SymbolSpec", "Tiger", "NO_OBSERVATION"]

@@ -5,10 +5,58 @@ every process of a run must agree on it: it enters the spec hash), and steps on 
 stream the actor hands it, so that its episodes are the same whichever actor runs the slot.
 """
 
-from dataclasses import dataclass
-from typing import Optional, Protocol, Sequence, Tuple
+from dataclasses import dataclass, field
+from typing import Optional, Protocol, Sequence, Tuple, Union
 
 from .streams import Stream
+from .wire import NO_OBSERVATION
+
+
+@dataclass(frozen=True)
+class SymbolSpec:
+    """What an env says of its observations, for the exploration bonus (docs/wire-protocol.md,
+    "The symbols"): ``observations`` distinct symbols (0: none declared), the values of a
+    fully observed part of the state (``visible``, 0 for none), how many of the latest
+    observations the input shows (``window``) and whether it shows the action that led to
+    each (``actions_shown``)."""
+
+    observations: int = 0
+    visible: int = 0
+    window: int = 0
+    actions_shown: bool = False
+
+    def declared(self) -> bool:
+        return self.observations > 0
+
+    def validate(self, env_id: str) -> None:
+        fail = lambda what: ValueError(f"env spec `{env_id}`: {what}")
+        if self == SymbolSpec():
+            return
+        if not 0 <= self.observations < NO_OBSERVATION or self.observations == 0:
+            raise fail("symbols.observations must be 1 to 2^32 - 2 (or the whole "
+                       "SymbolSpec left at its default: no symbols)")
+        if not 0 <= self.visible < NO_OBSERVATION:
+            raise fail("symbols.visible must be 0 to 2^32 - 2")
+        if not 1 <= self.window < 1 << 32:
+            raise fail("symbols.window must be at least 1")
+
+    def check_step(self, observation: int, visible: int, first: bool) -> Optional[str]:
+        """What is wrong with a step's symbols, or None (the Rust twin is
+        ``SymbolSpec::check_step``)."""
+        shown = "none" if observation == NO_OBSERVATION else observation
+        if not self.declared():
+            if observation != NO_OBSERVATION or visible != 0:
+                return (f"observation symbol {shown} / visible {visible}, but the spec "
+                        "declares no symbols")
+            return None
+        if observation == NO_OBSERVATION:
+            if not first:
+                return "no observation symbol, which only an episode's first step may have"
+        elif not 0 <= observation < self.observations:
+            return f"observation symbol {observation} outside the alphabet 0..{self.observations}"
+        if not 0 <= visible < max(self.visible, 1):
+            return f"visible symbol {visible} outside 0..{max(self.visible, 1)}"
+        return None
 
 
 @dataclass(frozen=True)
@@ -22,6 +70,7 @@ class EnvSpec:
     horizon: Optional[int]
     reward_scale: float = 1.0
     options: str = ""
+    symbols: SymbolSpec = field(default_factory=SymbolSpec)
 
     def validate(self) -> None:
         fail = lambda what: ValueError(f"env spec `{self.id}`: {what}")
@@ -39,6 +88,7 @@ class EnvSpec:
             raise fail("reward_scale must be finite and positive")
         if len(self.options.encode()) > 192:
             raise fail("options must be at most 192 bytes")
+        self.symbols.validate(self.id)
 
 
 class Env(Protocol):
@@ -60,6 +110,13 @@ class Env(Protocol):
         """The actions allowed now, or None for all (optional)."""
         ...
 
+    def symbol(self) -> Union[int, Tuple[int, int]]:
+        """The symbol of the observation ``write_input`` shows newest, as ``spec().symbols``
+        declares them: an int in ``0..observations``, ``NO_OBSERVATION`` before anything is
+        observed, or ``(observation, visible)`` for an env with a fully observed part
+        (optional: an env without it gives no symbols)."""
+        ...
+
 
 class Tiger:
     """A tiger behind one of two doors; listening tells where, right 85 % of the time
@@ -78,6 +135,8 @@ class Tiger:
             n_actions=3,
             discount=0.95,
             horizon=20,
+            # Heard left, heard right, a door opened; each shown with the action before it.
+            symbols=SymbolSpec(observations=3, window=self.HISTORY, actions_shown=True),
         )
         self.tiger_left = False
         self.rows = []  # newest first: (heard_left, heard_right, action)
@@ -117,3 +176,9 @@ class Tiger:
 
     def legal_actions(self):
         return None
+
+    def symbol(self):
+        if not self.rows:
+            return NO_OBSERVATION  # nothing is heard before the first listen
+        left, right, _ = self.rows[0]
+        return 0 if left > 0 else 1 if right > 0 else 2

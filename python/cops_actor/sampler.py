@@ -9,6 +9,7 @@ episode ending on that very step is its last). The batch holds the copies one af
 """
 
 import copy
+import math
 from dataclasses import dataclass, field
 from typing import List
 
@@ -16,6 +17,7 @@ import numpy as np
 
 from .network import Network
 from .streams import stream
+from .wire import NO_OBSERVATION
 
 ENV_STREAM, POLICY_STREAM = 0, 1
 
@@ -31,6 +33,8 @@ class Batch:
     truncated: np.ndarray  # u8 [n]
     behaviour_probs: np.ndarray  # f32 [n]
     episode_starts: np.ndarray  # u32 [e]
+    observations: np.ndarray  # u32 [n]
+    visible: np.ndarray  # u32 [n]
 
     @property
     def n_steps(self) -> int:
@@ -51,31 +55,88 @@ class _Copy:
     truncated: List[int] = field(default_factory=list)
     probs: List[float] = field(default_factory=list)
     episode_starts: List[int] = field(default_factory=lambda: [0])
+    observations: List[int] = field(default_factory=list)
+    visible: List[int] = field(default_factory=list)
 
 
-def _episodes(copies, reward_scale, input_dim, step_all):
+class EnvFault(RuntimeError):
+    """An env gave a step no batch may carry, or raised: one line naming the env, the copy,
+    the episode, the step and what was wrong (the Rust twin is ``sampler::EnvFault``)."""
+
+
+def symbols_of(env):
+    """``(observation, visible)`` of ``env``'s newest observation: its ``symbol()`` as an int
+    or a pair, or nothing observed for an env without ``symbol``."""
+    get = getattr(env, "symbol", None)
+    if get is None:
+        return NO_OBSERVATION, 0
+    got = get()
+    if isinstance(got, tuple):
+        observation, visible = got
+    else:
+        observation, visible = got, 0
+    return int(observation), int(visible)
+
+
+def _fault(spec, i, c, what):
+    return EnvFault(f"env `{spec.id}`, copy {i}, episode {len(c.episode_starts) - 1}, step "
+                    f"{len(c.actions) - c.episode_starts[-1]}: {what}")
+
+
+def _call(spec, i, c, what, f, *args):
+    """``f(*args)``, with anything it raises turned into an :class:`EnvFault`."""
+    try:
+        return f(*args)
+    except EnvFault:
+        raise
+    except Exception as e:  # the user's env: whatever it raises stops the actor, named
+        raise _fault(spec, i, c, f"{what} raised {type(e).__name__}: {e}") from e
+
+
+def _episodes(copies, spec, step_all):
     """Steps the copies until none runs; ``step_all(rows, active)`` gives one (action,
     probability) per active copy."""
-    rows = np.zeros((len(copies), input_dim), dtype=np.float32)
+    rows = np.zeros((len(copies), spec.input_dim), dtype=np.float32)
+    symbols = [(NO_OBSERVATION, 0)] * len(copies)
     while any(c.running for c in copies):
         active = [i for i, c in enumerate(copies) if c.running]
         for i in active:
-            copies[i].env.write_input(rows[i])
+            c = copies[i]
+            _call(spec, i, c, "write_input", c.env.write_input, rows[i])
+            if not np.all(np.isfinite(rows[i])):
+                bad = int(np.flatnonzero(~np.isfinite(rows[i]))[0])
+                raise _fault(spec, i, c, f"input value {bad} is {rows[i][bad]}")
+            symbols[i] = _call(spec, i, c, "symbol", symbols_of, c.env)
+            first = len(c.actions) == c.episode_starts[-1]
+            problem = spec.symbols.check_step(*symbols[i], first)
+            if problem is not None:
+                raise _fault(spec, i, c, problem)
         picks = step_all(rows, active)
         for i, (action, prob) in zip(active, picks):
             c = copies[i]
-            reward, terminated, truncated = c.env.step(action, c.env_rng)
+            got = _call(spec, i, c, "step", c.env.step, action, c.env_rng)
+            try:
+                reward, terminated, truncated = got
+                reward = float(reward)
+            except (TypeError, ValueError):
+                raise _fault(spec, i, c, f"step returned {got!r}, not (reward, terminated, "
+                                         "truncated)") from None
+            scaled = float(np.float32(reward * spec.reward_scale))
+            if not math.isfinite(scaled):
+                raise _fault(spec, i, c, f"reward {reward} is not finite")
             c.inputs.append(rows[i].copy())
             c.actions.append(action)
-            c.rewards.append(float(np.float32(reward * reward_scale)))
+            c.rewards.append(scaled)
             c.terminated.append(int(bool(terminated)))
             c.truncated.append(int(bool(truncated)))
             c.probs.append(prob)
+            c.observations.append(symbols[i][0])
+            c.visible.append(symbols[i][1])
             if terminated or truncated:
                 if c.last_episode:
                     c.running = False
                 else:
-                    c.env.reset(c.env_rng)
+                    _call(spec, i, c, "reset", c.env.reset, c.env_rng)
                     c.episode_starts.append(len(c.actions))
 
 
@@ -94,6 +155,8 @@ def _batch(copies, input_dim) -> Batch:
         truncated=cat("truncated", np.uint8),
         behaviour_probs=cat("probs", np.float32),
         episode_starts=np.array(starts, dtype=np.uint32),
+        observations=cat("observations", np.uint32),
+        visible=cat("visible", np.uint32),
     )
 
 
@@ -121,7 +184,7 @@ def sample_slot(template, network: Network, params, seed: int, iteration: int, s
             picks.append((action, float(np.float32(probs[k][action]))))
         return picks
 
-    _episodes(runs, spec.reward_scale, spec.input_dim, step_all)
+    _episodes(runs, spec, step_all)
     return _batch(runs, spec.input_dim)
 
 
@@ -136,7 +199,7 @@ def sample_candidates(template, network: Network, population, seed: int, iterati
         run = _Copy(copy.deepcopy(template), stream(seed, [iteration, i, ENV_STREAM]),
                     stream(seed, [iteration, i, POLICY_STREAM]), last_episode=True)
         run.env.reset(run.env_rng)
-        _episodes([run], spec.reward_scale, spec.input_dim,
+        _episodes([run], spec,
                   lambda rows, active, i=i, run=run: [_pick(network, population[i], rows[0], run)])
         runs.append(run)
     return _batch(runs, spec.input_dim)

@@ -5,6 +5,7 @@ to stop (docs/wire-protocol.md, "The flow"; the Rust twin is `actor/src/serve.rs
 import ctypes
 import gc
 import signal
+import sys
 import time
 import tomllib
 from dataclasses import dataclass
@@ -13,12 +14,15 @@ import iceoryx2 as iox2
 import numpy as np
 
 from .network import Network
-from .sampler import sample_candidates, sample_slot
+from .sampler import EnvFault, sample_candidates, sample_slot
 from .services import open_services, run_config
-from .wire import (CLOSED, DESCRIPTION, EVERY_ACTOR, PROTOCOL_VERSION, SHUTDOWN, WAIT, WORK,
-                   CopsWorkAnswer, CopsWorkRequest, batch_layout, spec_payload)
+from .wire import (CLOSED, DESCRIPTION, EVERY_ACTOR, HASH_SCHEME, PROTOCOL_VERSION, SHUTDOWN,
+                   WAIT, WORK, CopsWorkAnswer, CopsWorkRequest, batch_layout, spec_payload)
 
 CENSUS_SECONDS = 1.0
+# Written to standard error after the first slot sent (the Rust twin's `FIRST_SLOT_LINE`):
+# the launcher tells an actor that died after doing work from one that cannot work at all.
+FIRST_SLOT_LINE = "actor: first slot sent"
 
 
 class ServeError(RuntimeError):
@@ -49,13 +53,26 @@ def _debug_f64(v: float) -> str:
 def spec_hash(spec, network: Network) -> int:
     """The spec hash (docs/wire-protocol.md, "The spec hash")."""
     horizon = "None" if spec.horizon is None else f"Some({spec.horizon})"
-    text = (f"cops|{PROTOCOL_VERSION}|{spec.id}|{spec.input_dim}|{spec.n_actions}|"
+    text = (f"cops|{HASH_SCHEME}|{spec.id}|{spec.input_dim}|{spec.n_actions}|"
             f"{_debug_f64(spec.discount)}|{horizon}|{_debug_f64(spec.reward_scale)}")
     if spec.options:
         text += f"|options:{spec.options}"
     for name, offset, shape in network.blocks():
         text += f"|{name}@{offset}:[{', '.join(str(s) for s in shape)}]"
     return fnv1a(text)
+
+
+def _symbols_table(symbols) -> dict:
+    """The `[spec.symbols]` table the learner's description writes for ``symbols`` (none when
+    nothing is declared; `visible` only when not 0)."""
+    if symbols.observations == 0 and symbols.visible == 0 and symbols.window == 0 \
+            and not symbols.actions_shown:
+        return {}
+    table = {"observations": symbols.observations, "window": symbols.window,
+             "actions_shown": symbols.actions_shown}
+    if symbols.visible:
+        table["visible"] = symbols.visible
+    return table
 
 
 class _Stop(Exception):
@@ -213,7 +230,8 @@ class _End:
             sample.payload().as_ptr()))
         raw[:] = 0
         arrays = (batch.inputs, batch.actions, batch.rewards, batch.terminated,
-                  batch.truncated, batch.behaviour_probs, batch.episode_starts)
+                  batch.truncated, batch.behaviour_probs, batch.episode_starts,
+                  batch.observations, batch.visible)
         for o, a in zip(offsets, arrays):
             b = np.ascontiguousarray(a).view(np.uint8).ravel()
             raw[8 * o : 8 * o + b.size] = b
@@ -250,10 +268,14 @@ def serve(env, run_id: str, actor_id: int, *, learner_wait=600.0, silence=120.0,
                 raise ServeError(f"no learner described run `{run_id}` within {learner_wait:.0f} s")
         description, their_hash = got
         theirs = description["spec"]
-        mine = {"id": spec.id, "input_dim": spec.input_dim, "n_actions": spec.n_actions}
-        if any(theirs.get(k) != v for k, v in mine.items()):
-            raise ServeError(f"the learner of this run uses env `{theirs.get('id')}`; this "
-                             f"actor's is `{spec.id}`")
+        mine = {"id": spec.id, "input_dim": spec.input_dim, "n_actions": spec.n_actions,
+                "symbols": _symbols_table(spec.symbols)}
+        if any(theirs.get(k, {} if k == "symbols" else None) != v for k, v in mine.items()):
+            raise ServeError(f"the learner of this run uses env `{theirs.get('id')}` "
+                             f"(input {theirs.get('input_dim')}, {theirs.get('n_actions')} "
+                             f"actions, symbols {theirs.get('symbols', {})}); this actor's is "
+                             f"`{spec.id}` (input {spec.input_dim}, {spec.n_actions} actions, "
+                             f"symbols {mine['symbols']})")
         network = Network(description["network"], spec.input_dim, spec.n_actions)
         ours = spec_hash(spec, network)
         if ours != their_hash:
@@ -302,6 +324,10 @@ def serve(env, run_id: str, actor_id: int, *, learner_wait=600.0, silence=120.0,
             end.send(batch, answer, answer.policy_version, spec, edit_batch)
             report.slots += 1
             report.steps += batch.n_steps
+            if report.slots == 1:
+                print(FIRST_SLOT_LINE, file=sys.stderr, flush=True)
+    except EnvFault as e:
+        raise ServeError(str(e)) from None
     except _Stop:
         raise ServeError("stopped by a signal")
     finally:

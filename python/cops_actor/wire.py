@@ -1,10 +1,14 @@
-"""The wire protocol's payloads (version 3) as ctypes structures, each with the iceoryx2
+"""The wire protocol's payloads (version 4) as ctypes structures, each with the iceoryx2
 type name the Rust side registers (docs/wire-protocol.md, "Payloads"), and the batch's word
 layout."""
 
 import ctypes
 
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4
+# The version the spec hash's text names (docs/wire-protocol.md, "The spec hash").
+HASH_SCHEME = 3
+# A step's observation symbol when nothing has been observed yet.
+NO_OBSERVATION = 0xFFFF_FFFF
 # Answers addressed to every actor (with kind SHUTDOWN).
 EVERY_ACTOR = 0xFFFF_FFFF
 WORK, WAIT, SHUTDOWN = 0, 1, 2
@@ -43,7 +47,7 @@ class CopsBatchHeader(_Payload):
         ("reserved", ctypes.c_uint32),
         ("n_steps", ctypes.c_uint64),
         ("n_episodes", ctypes.c_uint64),
-        ("offsets", ctypes.c_uint64 * 7),
+        ("offsets", ctypes.c_uint64 * 9),
     ]
 
 
@@ -60,6 +64,10 @@ class CopsSpec(_Payload):
         ("options_len", ctypes.c_uint32),
         ("id", ctypes.c_uint8 * 64),
         ("options", ctypes.c_uint8 * 192),
+        ("observation_symbols", ctypes.c_uint32),
+        ("visible_symbols", ctypes.c_uint32),
+        ("window", ctypes.c_uint32),
+        ("actions_shown", ctypes.c_uint32),
     ]
 
 
@@ -95,13 +103,13 @@ class CopsWorkAnswer(_Payload):
     ]
 
 
-# The batch's seven arrays, in order: (name, bytes per element, elements per step or episode).
+# The batch's nine arrays, in order.
 BATCH_ARRAYS = ("inputs", "actions", "rewards", "terminated", "truncated", "behaviour_probs",
-                "episode_starts")
+                "episode_starts", "observations", "visible")
 
 
 def batch_layout(n_steps: int, n_episodes: int, input_dim: int):
-    """The word offsets of the seven arrays and the payload's length in 8-byte words: each
+    """The word offsets of the nine arrays and the payload's length in 8-byte words: each
     array starts on a word, after the earlier ones rounded up to whole words; at least one
     word in all."""
     sizes = [
@@ -112,6 +120,8 @@ def batch_layout(n_steps: int, n_episodes: int, input_dim: int):
         n_steps,  # truncated u8
         4 * n_steps,  # behaviour_probs f32
         4 * n_episodes,  # episode_starts u32
+        4 * n_steps,  # observations u32
+        4 * n_steps,  # visible u32
     ]
     offsets, words = [], 0
     for size in sizes:
@@ -135,4 +145,9 @@ def spec_payload(spec, actor_id: int) -> CopsSpec:
     out.id_len, out.options_len = len(ident), len(options)
     out.id[: len(ident)] = list(ident)
     out.options[: len(options)] = list(options)
+    symbols = spec.symbols
+    out.observation_symbols = symbols.observations
+    out.visible_symbols = symbols.visible
+    out.window = symbols.window
+    out.actions_shown = int(symbols.actions_shown)
     return out

@@ -52,10 +52,15 @@ def run(tmp_path, name, actor_cmd, actors=2, iterations=20, config=ROOT / "tests
     return run_dir
 
 
+DIAGNOSTIC = {"wall_s", "time/sample_s", "time/update_s", "time/sps", "actors/restarts",
+              "actors/rejected_batches", "actors/slot_retries", "time/explore_s"}
+
+
 def deterministic(run_dir):
+    """The rows' deterministic columns (the exploration model's too), as text."""
     lines = (run_dir / "metrics.csv").read_text().splitlines()
-    n = lines[0].split(",").index("wall_s")
-    return [",".join(l.split(",")[:n]) for l in lines]
+    keep = [i for i, name in enumerate(lines[0].split(",")) if name not in DIAGNOSTIC]
+    return [",".join(l.split(",")[i] for i in keep) for l in lines]
 
 
 @needs_build
@@ -93,6 +98,28 @@ def faulty_actor(tmp_path):
 
 
 @needs_build
+def test_with_the_exploration_bonus_python_and_rust_tigers_give_one_run_whatever_the_actors(
+        tmp_path):
+    # The bonus counts the histories of the symbols the actors send: the Python Tiger must
+    # send the Rust Tiger's, and the counts must not depend on who sampled which slot.
+    sets = ("sampling.steps_per_iteration=1000", 'exploration.model="cts-timestep"',
+            "exploration.c=0.5")
+    rust = deterministic(run(tmp_path, "rust-x", RUST_TIGER, iterations=6, sets=sets))
+    plain = deterministic(run(tmp_path, "rust-plain", RUST_TIGER, iterations=6,
+                              sets=sets[:1]))
+    assert len(rust) == 7 and rust[1:] != plain[1:]
+    header = rust[0].split(",")
+    bonus = float(rust[-1].split(",")[header.index("explore/bonus_mean")])
+    assert bonus > 0
+    assert deterministic(run(tmp_path, "rust-1", RUST_TIGER, actors=1, iterations=6,
+                             sets=sets)) == rust
+    assert deterministic(run(tmp_path, "python-x", python_actor(tmp_path), iterations=6,
+                             sets=sets)) == rust
+    assert deterministic(run(tmp_path, "mixed-x", mixed_actor(tmp_path), actors=3,
+                             iterations=6, sets=sets)) == rust
+
+
+@needs_build
 def test_a_batch_with_wrong_probabilities_is_rejected_and_counted(tmp_path):
     run_dir = run(tmp_path, "faulty", faulty_actor(tmp_path), actors=1, iterations=3)
     lines = (run_dir / "metrics.csv").read_text().splitlines()
@@ -112,3 +139,38 @@ def test_evolution_strategies_over_python_actors_give_the_rust_actors_metrics(tm
     assert len(rust) == 5
     assert deterministic(run(tmp_path, "python-cem", python_actor(tmp_path), iterations=4,
                              sets=sets)) == rust
+
+
+def broken_actor(tmp_path):
+    """Serves a Tiger whose second step raises, every time."""
+    module = tmp_path / "broken_tiger.py"
+    module.write_text(
+        "from cops_actor import Tiger\n"
+        "class Broken(Tiger):\n"
+        "    def step(self, action, rng):\n"
+        "        if self.steps == 1:\n"
+        "            raise ValueError('the door is stuck')\n"
+        "        return super().step(action, rng)\n")
+    script = tmp_path / "broken-actor"
+    script.write_text(f"#!/bin/sh\nexec {sys.executable} -m cops_actor --env broken_tiger:Broken "
+                      "\"$@\"\n")
+    script.chmod(script.stat().st_mode | stat.S_IEXEC)
+    return script
+
+
+@needs_build
+def test_an_env_that_always_fails_is_given_up_after_three_starts_and_quoted(tmp_path):
+    run_dir = tmp_path / "broken"
+    out = subprocess.run(
+        [str(LAUNCHER), "--actors", "1", "--actor-cmd", str(broken_actor(tmp_path)),
+         "--config", str(ROOT / "tests" / "tiger.toml"), "--iterations", "3",
+         "--run-dir", str(run_dir)],
+        capture_output=True, text=True, timeout=300,
+        env={**os.environ, "PYTHONPATH": f"{ROOT / 'python'}:{tmp_path}"})
+    assert out.returncode == 1, out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert "3 times in a row without sending a slot" in last, out.stderr
+    assert "it said: error: actor 0: env `custom:tiger`, copy " in last, out.stderr
+    assert "step 1: step raised ValueError: the door is stuck" in last, out.stderr
+    log = (run_dir / "actor-0.log").read_text()
+    assert log.count("--- actor 0 started") == 3

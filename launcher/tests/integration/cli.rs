@@ -1686,3 +1686,32 @@ fn verify_finds_a_run_identical_to_its_record_and_names_a_changed_value() {
     assert_usage_error(&none, "not a finished run");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn committed_exploration_runs_still_verify_from_the_symbols_the_actors_send() {
+    // Protocol 4 moved the models from reading the policy input to the observation symbols
+    // the envs declare; on FVRS and RockSample's timestep model they see what they saw, so
+    // the bonuses, and every deterministic value, of the committed runs are unchanged.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let runs = [
+        "results/table-4.2/runs/fvrs-5-7-noise__cops-cg_cts-timestep__s1",
+        "results/table-4.2/runs/fvrs-5-7-noise__cops-cg_fac-cts__s1",
+        "results/table-4.1/runs/rocksample-5-5__cops-cg_cts-timestep__s1",
+    ];
+    let mut args = vec!["verify", "--iterations", "2"];
+    let paths: Vec<String> = runs
+        .iter()
+        .map(|r| root.join(r).to_string_lossy().into_owned())
+        .collect();
+    args.extend(paths.iter().map(String::as_str));
+    let out = launcher(&args);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout} {out:?}");
+    assert_eq!(
+        stdout
+            .matches("2 iterations x 22 deterministic columns identical")
+            .count(),
+        3,
+        "{stdout}"
+    );
+}

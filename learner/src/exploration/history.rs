@@ -1,189 +1,118 @@
-//! What the density models see of a history: the policy input of a step, read back into
-//! its rows (`docs/algorithms.md` Section 6.2; the encodings are `docs/environments.md`
-//! Sections 1.3, 2.1, 3.9 and 4.1).
+//! What the density models see of a history: the window of observation rows the env's spec
+//! declares (`protocol::SymbolSpec`), rebuilt from the batch's observation symbols and
+//! actions (`docs/algorithms.md` Section 6.2). Nothing here reads the policy input or knows
+//! any env: a custom env that declares its symbols is modelled like a built-in one.
 //!
-//! Each history row becomes an observation code and, where the input holds it, the action
-//! that led to it; a row not yet filled in the episode (all zeros) is empty. RockSample's
-//! and FVRS' inputs begin with the robot's position as two one-hots, which becomes one more
-//! symbol. Only the built-in envs have a known layout: a custom env's input is opaque.
+//! Row `r` (0 the newest) of step `t` of an episode is the observation of step `t - r` and,
+//! when the env's input shows actions, the action of step `t - r - 1` that led to it (none
+//! for the episode's first observation). A row before the episode's start, or one whose
+//! step observed nothing (an env that observes nothing at reset), is empty. This is what the
+//! built-in envs' inputs hold row by row, so the models see what they saw when they read
+//! the input itself (protocol version 3).
 
-use protocol::EnvSpec;
+use protocol::{EnvSpec, NO_OBSERVATION};
 
-/// The layout of one env's policy input.
+use crate::batch::IterationBatch;
+
+/// The window of history rows an env's spec declares.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Layout {
-    /// Values before the rows: the position one-hots (`2 n`), or none.
-    prefix: usize,
-    /// The grid side `n` when there is a position.
-    side: usize,
+pub struct Window {
     pub rows: usize,
-    width: usize,
-    encoding: Encoding,
-    /// Actions a row can name (0 when rows hold none).
+    observations: u32,
+    /// Actions a row can name (0 when the input shows none).
     pub row_actions: usize,
+    /// Values of the env's fully observed part (0 without one).
+    visible: u32,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Encoding {
-    /// Every value of the observation part is a bit, `+1` set and `-1` clear (Pocman's 10,
-    /// FVRS' k readings); the rest of the row is the action's one-hot.
-    Bits(usize),
-    /// RockSample: one value, `+1` good, `-1` bad, `0` no reading.
-    Reading,
-}
-
-/// One row of a history, decoded.
+/// One row of a history.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Row {
     pub filled: bool,
-    /// The observation's code in `0..Layout::obs_codes()`.
+    /// The observation's symbol, in `0..Window::obs_codes()`.
     pub obs: u32,
-    /// The action that led to it, `row_actions` for none (the reset row, or rows without
-    /// actions).
+    /// The action that led to it, `row_actions` for none (the episode's first row, or rows
+    /// of an input that shows no actions).
     pub action: u32,
 }
 
-fn number(part: Option<&str>, id: &str) -> Result<usize, String> {
-    part.and_then(|p| p.parse().ok())
-        .ok_or_else(|| format!("env `{id}`: not an id whose input layout is known"))
-}
-
-impl Layout {
-    /// The layout of `spec`'s input, for the built-in env ids.
+impl Window {
+    /// The window `spec` declares; an error naming the env when it declares no symbols.
     pub fn of(spec: &EnvSpec) -> Result<Self, String> {
-        let id = spec.id.as_str();
-        let mut parts = id.split('-');
-        let family = parts.next().unwrap_or("");
-        let layout = match family {
-            "pocman" => Self {
-                prefix: 0,
-                side: 0,
-                rows: spec.input_dim / 14,
-                width: 14,
-                encoding: Encoding::Bits(10),
-                row_actions: 4,
-            },
-            "rocksample" => {
-                let (n, k) = (number(parts.next(), id)?, number(parts.next(), id)?);
-                let width = 1 + 5 + k;
-                Self {
-                    prefix: 2 * n,
-                    side: n,
-                    rows: spec.input_dim.saturating_sub(2 * n) / width,
-                    width,
-                    encoding: Encoding::Reading,
-                    row_actions: 5 + k,
-                }
-            }
-            "fvrs" => {
-                let (n, k) = (number(parts.next(), id)?, number(parts.next(), id)?);
-                Self {
-                    prefix: 2 * n,
-                    side: n,
-                    rows: spec.input_dim.saturating_sub(2 * n) / k.max(1),
-                    width: k,
-                    encoding: Encoding::Bits(k),
-                    row_actions: 0,
-                }
-            }
-            _ => {
-                return Err(format!(
-                    "env `{id}`: exploration reads the history from the input, and only the \
-                     built-in envs' input layouts are known"
-                ));
-            }
-        };
-        if layout.rows == 0 || layout.prefix + layout.rows * layout.width != spec.input_dim {
+        let s = spec.symbols;
+        if !s.declared() {
             return Err(format!(
-                "env `{id}`: an input of {} values does not fit its layout",
-                spec.input_dim
+                "[exploration] model: env `{}` declares no observation symbols (its spec's \
+                 `symbols`), so there is no history to model; declare them, or set model = \
+                 \"none\"",
+                spec.id
             ));
         }
-        if layout.obs_bits() > 16 {
-            return Err(format!(
-                "env `{id}`: {} observation bits are more than exploration models",
-                layout.obs_bits()
-            ));
-        }
-        Ok(layout)
+        Ok(Self {
+            rows: s.window as usize,
+            observations: s.observations,
+            row_actions: if s.actions_shown { spec.n_actions } else { 0 },
+            visible: s.visible,
+        })
     }
 
-    /// Bits of an observation (RockSample's reading is two: informative, good).
+    /// Bits of an observation symbol: enough to write the alphabet's largest (at least 1).
     pub fn obs_bits(&self) -> usize {
-        match self.encoding {
-            Encoding::Bits(k) => k,
-            Encoding::Reading => 2,
-        }
+        (u32::BITS - (self.observations - 1).leading_zeros()).max(1) as usize
     }
 
-    /// Distinct observation codes.
+    /// Distinct observation symbols.
     pub fn obs_codes(&self) -> u32 {
-        match self.encoding {
-            Encoding::Bits(k) => 1 << k,
-            Encoding::Reading => 3,
-        }
+        self.observations
     }
 
-    /// Positions on the grid (0 without one).
+    /// Values of the fully observed part (0 without one).
     pub fn positions(&self) -> u32 {
-        (self.side * self.side) as u32
+        self.visible
     }
 
-    /// The position symbol `x n + y`, if the input has one.
-    pub fn position(&self, input: &[f32]) -> Option<u32> {
-        if self.side == 0 {
-            return None;
-        }
-        let hot = |part: &[f32]| part.iter().position(|&v| v > 0.5).unwrap_or(0);
-        let (x, y) = (
-            hot(&input[..self.side]),
-            hot(&input[self.side..self.prefix]),
-        );
-        Some((x * self.side + y) as u32)
-    }
-
-    /// Row `r` (0 the newest) of `input`.
-    pub fn row(&self, input: &[f32], r: usize) -> Row {
-        let start = self.prefix + r * self.width;
-        let values = &input[start..start + self.width];
-        let filled = values.iter().any(|&v| v != 0.0);
-        let (obs, action_part) = match self.encoding {
-            Encoding::Bits(k) => {
-                let code = values[..k]
-                    .iter()
-                    .enumerate()
-                    .fold(0u32, |c, (i, &v)| c | (u32::from(v > 0.0) << i));
-                (code, &values[k..])
-            }
-            Encoding::Reading => {
-                let code = match values[0] {
-                    v if v > 0.0 => 2,
-                    v if v < 0.0 => 1,
-                    _ => 0,
-                };
-                (code, &values[1..])
-            }
-        };
-        let action = action_part
-            .iter()
-            .position(|&v| v > 0.5)
-            .map_or(self.row_actions as u32, |a| a as u32);
-        Row {
-            filled,
-            obs,
-            action,
-        }
-    }
-
-    /// Bit `j` of an observation code, in the bits [`Layout::obs_bits`] counts (RockSample:
-    /// bit 0 "a reading", bit 1 "good").
+    /// Bit `j` of an observation symbol.
     pub fn bit(&self, obs: u32, j: usize) -> u32 {
-        match self.encoding {
-            Encoding::Bits(_) => (obs >> j) & 1,
-            Encoding::Reading => match j {
-                0 => u32::from(obs != 0),
-                _ => u32::from(obs == 2),
-            },
+        (obs >> j) & 1
+    }
+
+    /// Every step's rows, newest first, in the batch's order.
+    pub fn rows_of(&self, batch: &IterationBatch) -> Vec<Vec<Row>> {
+        let empty = Row {
+            filled: false,
+            obs: 0,
+            action: self.row_actions as u32,
+        };
+        let mut out = Vec::with_capacity(batch.len());
+        for e in 0..batch.n_episodes() {
+            let steps = batch.episode(e);
+            let first = steps.start;
+            for t in steps {
+                out.push(
+                    (0..self.rows)
+                        .map(|r| {
+                            let Some(at) = t.checked_sub(r).filter(|&at| at >= first) else {
+                                return empty;
+                            };
+                            let obs = batch.observations[at];
+                            if obs == NO_OBSERVATION {
+                                return empty;
+                            }
+                            let action = if self.row_actions > 0 && at > first {
+                                batch.actions[at - 1]
+                            } else {
+                                self.row_actions as u32
+                            };
+                            Row {
+                                filled: true,
+                                obs,
+                                action,
+                            }
+                        })
+                        .collect(),
+                );
+            }
         }
+        out
     }
 }

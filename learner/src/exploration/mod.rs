@@ -3,7 +3,8 @@
 //! (`docs/algorithms.md` Section 6).
 //!
 //! * [`cts`]: one context tree switching model.
-//! * [`history`]: a policy input read back into its rows' observations and actions.
+//! * [`history`]: a history's rows of observation symbols and actions, as the env's spec
+//!   declares its window.
 //! * [`Exploration`]: the factored models over those (timestep-dependent CTS, thesis Figure
 //!   4.2; FAC-CTS, Figure 4.3) and the bonus of each step of a batch.
 //!
@@ -19,9 +20,10 @@ pub mod history;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::batch::IterationBatch;
 use crate::checkpoint::{CheckpointError, TensorReader, TensorWriter};
 use cts::{Cts, Prior};
-use history::{Layout, Row};
+use history::{Row, Window};
 use protocol::EnvSpec;
 
 /// Which density model, if any.
@@ -163,7 +165,7 @@ pub struct Exploration {
     c: f64,
     depth: usize,
     budget: usize,
-    layout: Layout,
+    layout: Window,
     factors: Vec<Factor>,
 }
 
@@ -177,7 +179,7 @@ impl Exploration {
         if config.model == ModelKind::None {
             return Ok(None);
         }
-        let layout = Layout::of(spec)?;
+        let layout = Window::of(spec)?;
         let depth = config.depth.unwrap_or(DEFAULT_DEPTH);
         let prior = config.prior.unwrap_or_default();
         let bonus = config.bonus.unwrap_or_default();
@@ -198,8 +200,26 @@ impl Exploration {
         let action_bits = (u64::BITS - (layout.row_actions as u64).leading_zeros()) as usize;
         if config.model == ModelKind::FacCts && action_bits + 2 * depth + layout.obs_bits() > 64 {
             return Err(format!(
-                "[exploration] depth = {depth}: too deep a FAC-CTS context for env `{}`",
-                spec.id
+                "[exploration] depth = {depth}: too deep a FAC-CTS context for env `{}` ({} \
+                 observation bits)",
+                spec.id,
+                layout.obs_bits()
+            ));
+        }
+        // The timestep model's symbols pack an observation with the action before it.
+        if config.model == ModelKind::CtsTimestep
+            && layout
+                .obs_codes()
+                .checked_mul(layout.row_actions as u32 + 1)
+                .and_then(|n| n.checked_add(1))
+                .is_none()
+        {
+            return Err(format!(
+                "[exploration] model = \"cts-timestep\": env `{}`'s {} observations with {} \
+                 actions are more symbols than a tree takes (2^32)",
+                spec.id,
+                layout.obs_codes(),
+                layout.row_actions
             ));
         }
         let share = config.node_budget.unwrap_or(DEFAULT_NODE_BUDGET) / targets.len();
@@ -245,33 +265,21 @@ impl Exploration {
         self.kind
     }
 
-    /// The bonus of every step of a batch (`inputs` row-major, `input_dim` per step), in
-    /// the batch's order, learning each history as it goes; with the model's figures.
-    pub fn bonuses(
-        &mut self,
-        inputs: &[f32],
-        actions: &[u32],
-        input_dim: usize,
-    ) -> (Vec<f64>, ExplorationMetrics) {
-        let n = actions.len();
-        let steps: Vec<Rows> = inputs
-            .chunks_exact(input_dim)
-            .map(|input| {
-                (0..self.layout.rows)
-                    .map(|r| self.layout.row(input, r))
-                    .collect()
-            })
-            .collect();
-        let positions: Vec<u32> = inputs
-            .chunks_exact(input_dim)
-            .map(|input| self.layout.position(input).unwrap_or(0))
-            .collect();
+    /// The bonus of every step of a batch, in the batch's order, learning each history as
+    /// it goes; with the model's figures. The history is the batch's observation symbols
+    /// and actions, episode by episode (the batch's symbols were checked against the spec
+    /// when their slots arrived).
+    pub fn bonuses(&mut self, batch: &IterationBatch) -> (Vec<f64>, ExplorationMetrics) {
+        let n = batch.len();
+        let actions = &batch.actions[..];
+        let steps: Vec<Rows> = self.layout.rows_of(batch);
+        let positions = &batch.visible[..];
         let (layout, depth) = (&self.layout, self.depth);
         // Each factor's (rho, rho') per step; factors are independent.
         let per_factor: Vec<Vec<(LogProduct, LogProduct)>> = self
             .factors
             .par_iter_mut()
-            .map(|f| f.learn(layout, depth, &steps, &positions, actions))
+            .map(|f| f.learn(layout, depth, &steps, positions, actions))
             .collect();
         let mut bonuses = Vec::with_capacity(n);
         for i in 0..n {
@@ -412,7 +420,7 @@ fn row_symbol(row: &Row, row_actions: usize) -> u32 {
 }
 
 /// A factor's tree depth and alphabet.
-fn shape(target: Target, layout: &Layout, depth: usize, n_actions: usize) -> (usize, u32) {
+fn shape(target: Target, layout: &Window, depth: usize, n_actions: usize) -> (usize, u32) {
     let has_action = usize::from(layout.row_actions > 0);
     match target {
         Target::Row(_) => (
@@ -482,7 +490,7 @@ impl Factor {
     /// learnt them all, oldest row first.
     fn learn(
         &mut self,
-        layout: &Layout,
+        layout: &Window,
         depth: usize,
         steps: &[Rows],
         positions: &[u32],

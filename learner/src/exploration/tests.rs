@@ -4,6 +4,7 @@ use proptest::prelude::*;
 
 use super::cts::{Cts, Prior};
 use super::*;
+use protocol::{NO_OBSERVATION, SymbolSpec};
 
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() <= 1e-12 * (1.0 + a.abs().max(b.abs()))
@@ -256,7 +257,7 @@ fn a_tree_at_its_budget_stops_growing_and_counts_what_it_refused() {
     assert!(tree.refused() > 0);
 }
 
-fn spec(id: &str, input_dim: usize, n_actions: usize) -> EnvSpec {
+fn spec(id: &str, input_dim: usize, n_actions: usize, symbols: SymbolSpec) -> EnvSpec {
     EnvSpec {
         id: id.into(),
         input_dim,
@@ -265,66 +266,118 @@ fn spec(id: &str, input_dim: usize, n_actions: usize) -> EnvSpec {
         horizon: Some(35),
         reward_scale: 0.1,
         options: String::new(),
+        symbols,
     }
 }
 
-/// An FVRS(5,7) noise input at (x, y) whose rows hold `readings` (newest first; `None` for
-/// a row not yet filled).
-fn fvrs_input(x: usize, y: usize, readings: &[Option<u8>]) -> Vec<f32> {
-    let mut input = vec![0.0f32; 10 + 15 * 7];
-    input[x] = 1.0;
-    input[5 + y] = 1.0;
-    for (r, reading) in readings.iter().enumerate() {
-        if let Some(bits) = reading {
-            for b in 0..7 {
-                input[10 + 7 * r + b] = if bits >> b & 1 == 1 { 1.0 } else { -1.0 };
-            }
+/// FVRS(5,7) noise as its spec declares it: 7-bit readings, no actions shown, 15 rows, the
+/// robot's cell fully observed.
+fn fvrs_spec() -> EnvSpec {
+    spec(
+        "fvrs-5-7-noise",
+        115,
+        5,
+        SymbolSpec {
+            observations: 128,
+            visible: 25,
+            window: 15,
+            actions_shown: false,
+        },
+    )
+}
+
+/// One step of a made-up batch: (observation, visible, action).
+type StepSymbols = (u32, u32, u32);
+
+/// A batch of `episodes`, each a list of steps (inputs are not read by the models).
+fn batch_of(episodes: &[Vec<StepSymbols>]) -> IterationBatch {
+    let mut b = IterationBatch {
+        input_dim: 1,
+        n_actions: 16,
+        ..IterationBatch::default()
+    };
+    for steps in episodes {
+        b.episode_starts.push(b.len());
+        b.terminated.push(true);
+        for &(obs, visible, action) in steps {
+            b.inputs.push(0.0);
+            b.actions.push(action);
+            b.rewards.push(0.0);
+            b.behaviour_probs.push(1.0);
+            b.observations.push(obs);
+            b.visible.push(visible);
         }
     }
-    input
+    b
 }
 
 #[test]
-fn the_layouts_read_back_what_the_envs_encode() {
-    let fvrs = Layout::of(&spec("fvrs-5-7-noise", 115, 5)).unwrap();
+fn the_window_rebuilds_the_rows_the_inputs_held() {
+    // FVRS: the newest reading first, the one before it, then empty rows; no actions.
+    let fvrs = Window::of(&fvrs_spec()).unwrap();
     assert_eq!((fvrs.rows, fvrs.obs_bits(), fvrs.positions()), (15, 7, 25));
-    let input = fvrs_input(3, 1, &[Some(0b101_0011), Some(0)]);
-    assert_eq!(fvrs.position(&input), Some(16));
-    let newest = fvrs.row(&input, 0);
-    assert!(newest.filled && newest.obs == 0b101_0011);
-    assert!(fvrs.row(&input, 1).filled && fvrs.row(&input, 1).obs == 0);
-    assert!(!fvrs.row(&input, 2).filled);
+    let b = batch_of(&[
+        vec![(0b101_0011, 16, 2), (0, 17, 1), (5, 3, 0)],
+        vec![(9, 2, 4)],
+    ]);
+    let rows = fvrs.rows_of(&b);
+    assert_eq!(rows.len(), 4);
+    let row = |t: usize, r: usize| rows[t][r];
+    assert!(row(1, 0).filled && row(1, 0).obs == 0 && row(1, 0).action == 0);
+    assert!(row(1, 1).filled && row(1, 1).obs == 0b101_0011);
+    assert!(!row(1, 2).filled);
+    // A new episode starts with an empty window.
+    assert!(row(3, 0).filled && row(3, 0).obs == 9 && !row(3, 1).filled);
 
-    // Pocman: 10 bits as +-1, then the one-hot of the action that led there.
-    let pocman = Layout::of(&spec("pocman", 210, 4)).unwrap();
-    let mut input = vec![0.0f32; 210];
-    for b in 0..10 {
-        input[b] = if b == 5 || b == 7 { 1.0 } else { -1.0 };
-    }
-    input[14..24].fill(-1.0);
-    input[24 + 2] = 1.0;
-    let (reset, second) = (pocman.row(&input, 0), pocman.row(&input, 1));
-    assert_eq!((reset.obs, reset.action), (0xA0, 4));
-    assert_eq!((second.obs, second.action, second.filled), (0, 2, true));
+    // Pocman: each row shows the action that led to it, none for the reset observation.
+    let pocman = Window::of(&spec(
+        "pocman",
+        210,
+        4,
+        SymbolSpec {
+            observations: 1024,
+            visible: 0,
+            window: 15,
+            actions_shown: true,
+        },
+    ))
+    .unwrap();
+    assert_eq!((pocman.obs_bits(), pocman.row_actions), (10, 4));
+    let b = batch_of(&[vec![(0xA0, 0, 2), (0, 0, 3), (7, 0, 1)]]);
+    let rows = pocman.rows_of(&b);
+    assert_eq!((rows[0][0].obs, rows[0][0].action), (0xA0, 4));
+    assert_eq!((rows[2][0].obs, rows[2][0].action), (7, 3));
+    assert_eq!((rows[2][1].obs, rows[2][1].action), (0, 2));
+    assert_eq!((rows[2][2].obs, rows[2][2].action), (0xA0, 4));
 
-    // RockSample(5,7): a reading (+1 good, -1 bad, 0 none), then 12 actions.
-    let rs = Layout::of(&spec("rocksample-5-7", 205, 12)).unwrap();
-    let mut input = vec![0.0f32; 205];
-    input[10] = -1.0;
-    input[11 + 5 + 3] = 1.0; // Check rock 3
-    let row = rs.row(&input, 0);
+    // RockSample: nothing observed at reset (an empty row, as its all-zero input row was),
+    // then Check's result with the action that led to it; 3 symbols take 2 bits.
+    let rs = Window::of(&spec(
+        "rocksample-5-7",
+        205,
+        12,
+        SymbolSpec {
+            observations: 3,
+            visible: 25,
+            window: 15,
+            actions_shown: true,
+        },
+    ))
+    .unwrap();
+    assert_eq!(rs.obs_bits(), 2);
+    let b = batch_of(&[vec![(NO_OBSERVATION, 2, 8), (1, 2, 0), (0, 7, 1)]]);
+    let rows = rs.rows_of(&b);
+    assert!(!rows[0][0].filled);
     assert_eq!(
-        (row.obs, row.action, rs.bit(row.obs, 0), rs.bit(row.obs, 1)),
-        (1, 8, 1, 0)
+        (rows[1][0].obs, rows[1][0].action, rows[1][0].filled),
+        (1, 8, true)
     );
+    assert!(!rows[1][1].filled);
+    assert_eq!((rs.bit(2, 0), rs.bit(2, 1)), (0, 1));
 
-    for (id, dim) in [
-        ("custom:tiger", 3),
-        ("fvrs-5-7-noise", 116),
-        ("pocman", 211),
-    ] {
-        assert!(Layout::of(&spec(id, dim, 4)).is_err(), "{id} {dim}");
-    }
+    // No symbols declared: nothing to model, and the error names the env.
+    let plain = Window::of(&spec("custom:tiger", 3, 3, SymbolSpec::default()));
+    assert!(plain.unwrap_err().contains("custom:tiger"));
 }
 
 fn config(model: ModelKind) -> ExplorationConfig {
@@ -337,13 +390,14 @@ fn config(model: ModelKind) -> ExplorationConfig {
 #[test]
 fn a_history_seen_again_earns_less_bonus_in_either_model() {
     for model in [ModelKind::CtsTimestep, ModelKind::FacCts] {
-        let mut m = Exploration::new(&config(model), &spec("fvrs-5-7-noise", 115, 5))
+        let mut m = Exploration::new(&config(model), &fvrs_spec())
             .unwrap()
             .unwrap();
-        let a = fvrs_input(0, 2, &[Some(3)]);
-        let b = fvrs_input(4, 4, &[Some(100), Some(3), Some(3)]);
-        let inputs: Vec<f32> = [a.clone(), a.clone(), a, b].concat();
-        let (bonus, metrics) = m.bonuses(&inputs, &[0, 1, 2, 3], 115);
+        // Three one-step episodes at reading 3 in cell 2, then a new history: 3, 3, 100.
+        let a = vec![(3, 2, 0)];
+        let b = vec![(3, 24, 0), (3, 24, 0), (100, 24, 0)];
+        let (mut bonus, metrics) = m.bonuses(&batch_of(&[a.clone(), a.clone(), a, b]));
+        bonus.drain(3..5);
         assert!(
             bonus[0] > bonus[1] && bonus[1] > bonus[2],
             "{model:?}: {bonus:?}"
@@ -389,10 +443,15 @@ fn options_without_a_model_and_bad_values_are_one_line_errors() {
         let e = c.validate().unwrap_err();
         assert!(e.starts_with("[exploration] ") && !e.contains('\n'), "{e}");
     }
-    let custom = Exploration::new(&config(ModelKind::FacCts), &spec("custom:tiger", 3, 3));
-    assert!(custom.unwrap_err().contains("custom:tiger"));
+    let plain = spec("custom:tiger", 3, 3, SymbolSpec::default());
+    let custom = Exploration::new(&config(ModelKind::FacCts), &plain);
+    let e = custom.unwrap_err();
     assert!(
-        Exploration::new(&config(ModelKind::None), &spec("pocman", 210, 4))
+        e.contains("custom:tiger") && e.contains("declares no observation symbols"),
+        "{e}"
+    );
+    assert!(
+        Exploration::new(&config(ModelKind::None), &plain)
             .unwrap()
             .is_none()
     );
@@ -406,8 +465,7 @@ fn options_without_a_model_and_bad_values_are_one_line_errors() {
 /// the gain of each repeat once, not once per row.
 #[test]
 fn fac_cts_bonuses_are_the_exact_pseudocounts_of_the_whole_history() {
-    let spec = spec("fvrs-5-7-noise", 115, 5);
-    let mut model = Exploration::new(&config(ModelKind::FacCts), &spec)
+    let mut model = Exploration::new(&config(ModelKind::FacCts), &fvrs_spec())
         .unwrap()
         .unwrap();
     let mut seed = 11u64;
@@ -419,37 +477,29 @@ fn fac_cts_bonuses_are_the_exact_pseudocounts_of_the_whole_history() {
     };
     // Episodes of 35 steps: a window sliding over readings that mostly repeat (a rock's
     // reading is its type most of the time).
-    let mut batch = |steps: usize| -> Vec<f32> {
-        let mut inputs = Vec::new();
-        while inputs.len() < steps * 115 {
-            let types = next() % 128;
-            let mut stream = Vec::new();
-            for t in 0..35usize {
-                stream.push(if next() % 4 == 0 { next() % 128 } else { types });
-                let readings: Vec<Option<u8>> = (0..15)
-                    .map(|r| (r <= t).then(|| stream[t - r] as u8))
-                    .collect();
-                inputs.extend(fvrs_input(
-                    (next() % 5) as usize,
-                    (next() % 5) as usize,
-                    &readings,
-                ));
-            }
-        }
-        inputs.truncate(steps * 115);
-        inputs
+    let mut batch = |episodes: usize| -> IterationBatch {
+        let all: Vec<Vec<StepSymbols>> = (0..episodes)
+            .map(|_| {
+                let types = next() % 128;
+                (0..35)
+                    .map(|_| {
+                        let reading = if next() % 4 == 0 { next() % 128 } else { types };
+                        (reading, next() % 25, 0)
+                    })
+                    .collect()
+            })
+            .collect();
+        batch_of(&all)
     };
     for _ in 0..5 {
-        let b = batch(1000);
-        model.bonuses(&b, &vec![0; 1000], 115);
+        model.bonuses(&batch(29));
     }
-    let b = batch(300);
-    let (ours, _) = model.clone().bonuses(&b, &vec![0; 300], 115);
+    let b = batch(9);
+    let (ours, _) = model.clone().bonuses(&b);
     // The exact form, one history at a time.
     let mut exact = Vec::new();
-    for input in b.chunks_exact(115) {
-        let rows: Vec<Row> = (0..15).map(|r| model.layout.row(input, r)).collect();
-        let position = model.layout.position(input).unwrap();
+    let every_row = model.layout.rows_of(&b);
+    for (rows, &position) in every_row.iter().zip(&b.visible) {
         let mut items: Vec<Vec<(Vec<u32>, u32)>> = Vec::new();
         for f in &model.factors {
             let mut list = Vec::new();

@@ -117,6 +117,8 @@ pub struct SlotBatchMut<'a> {
     pub truncated: &'a mut [u8],
     pub behaviour_probs: &'a mut [f32],
     pub episode_starts: &'a mut [u32],
+    pub observations: &'a mut [u32],
+    pub visible: &'a mut [u32],
 }
 
 /// Why a transport operation failed.
@@ -229,7 +231,8 @@ pub mod in_process {
             actor_id: u32,
             reply_to: Sender<WorkReply>,
         },
-        Batch(SlotBatch),
+        // Boxed: a batch's arrays are many words, a request two.
+        Batch(Box<SlotBatch>),
     }
 
     #[derive(Default)]
@@ -322,7 +325,7 @@ pub mod in_process {
                     self.waiting.insert(actor_id, reply_to);
                     Ok(Some(LearnerEvent::WorkRequested { actor_id }))
                 }
-                Ok(ToLearner::Batch(b)) => Ok(Some(LearnerEvent::Batch(b))),
+                Ok(ToLearner::Batch(b)) => Ok(Some(LearnerEvent::Batch(*b))),
                 // Actor threads do not come back: once every end made is gone (its thread
                 // ended) and the inbox is empty, waiting on would wait forever.
                 Err(RecvTimeoutError::Timeout)
@@ -424,6 +427,8 @@ pub mod in_process {
                 truncated: vec![0; n],
                 behaviour_probs: vec![0.0; n],
                 episode_starts: vec![0; shape.n_episodes],
+                observations: vec![0; n],
+                visible: vec![0; n],
             };
             fill(SlotBatchMut {
                 inputs: &mut batch.inputs,
@@ -433,9 +438,11 @@ pub mod in_process {
                 truncated: &mut batch.truncated,
                 behaviour_probs: &mut batch.behaviour_probs,
                 episode_starts: &mut batch.episode_starts,
+                observations: &mut batch.observations,
+                visible: &mut batch.visible,
             });
             self.to_learner
-                .send(ToLearner::Batch(batch))
+                .send(ToLearner::Batch(Box::new(batch)))
                 .map_err(|_| TransportError::Disconnected("the learner is gone".into()))
         }
     }

@@ -1,10 +1,10 @@
-//! A batch's word layout: its seven arrays at 8-byte aligned offsets, written in place by
+//! A batch's word layout: its nine arrays at 8-byte aligned offsets, written in place by
 //! the actor and read in place by the learner.
 
 use super::*;
 
 /// Word layout of a batch of `shape`: each array starts on an 8-byte boundary.
-pub(super) fn layout(shape: &BatchShape) -> ([u64; 7], usize) {
+pub(super) fn layout(shape: &BatchShape) -> ([u64; BATCH_ARRAYS], usize) {
     let words = |bytes: usize| bytes.div_ceil(8);
     let n = shape.n_steps;
     let sizes = [
@@ -15,8 +15,10 @@ pub(super) fn layout(shape: &BatchShape) -> ([u64; 7], usize) {
         words(n),
         words(n * 4),
         words(shape.n_episodes * 4),
+        words(n * 4),
+        words(n * 4),
     ];
-    let mut offsets = [0u64; 7];
+    let mut offsets = [0u64; BATCH_ARRAYS];
     let mut at = 0;
     for (o, s) in offsets.iter_mut().zip(sizes) {
         *o = at as u64;
@@ -31,7 +33,9 @@ pub(super) fn arrays_mut<'a>(words: &'a mut [u64], header: &BatchHeader) -> Slot
     let d = header.input_dim as usize;
     let e = header.n_episodes as usize;
     let o = header.offsets.map(|x| x as usize);
-    let (head, episode) = words.split_at_mut(o[Array::EpisodeStarts as usize]);
+    let (head, visible) = words.split_at_mut(o[Array::Visible as usize]);
+    let (head, observations) = head.split_at_mut(o[Array::Observations as usize]);
+    let (head, episode) = head.split_at_mut(o[Array::EpisodeStarts as usize]);
     let (head, probs) = head.split_at_mut(o[Array::BehaviourProbs as usize]);
     let (head, truncated) = head.split_at_mut(o[Array::Truncated as usize]);
     let (head, terminated) = head.split_at_mut(o[Array::Terminated as usize]);
@@ -45,6 +49,8 @@ pub(super) fn arrays_mut<'a>(words: &'a mut [u64], header: &BatchHeader) -> Slot
         truncated: &mut bytemuck::cast_slice_mut::<u64, u8>(truncated)[..n],
         behaviour_probs: &mut bytemuck::cast_slice_mut::<u64, f32>(probs)[..n],
         episode_starts: &mut bytemuck::cast_slice_mut::<u64, u32>(episode)[..e],
+        observations: &mut bytemuck::cast_slice_mut::<u64, u32>(observations)[..n],
+        visible: &mut bytemuck::cast_slice_mut::<u64, u32>(visible)[..n],
     }
 }
 
@@ -118,5 +124,7 @@ pub fn batch_view<'a>(h: &BatchHeader, w: &'a [u64]) -> SlotBatchView<'a> {
         truncated: region(w, o[Array::Truncated as usize], n),
         behaviour_probs: region(w, o[Array::BehaviourProbs as usize], n),
         episode_starts: region(w, o[Array::EpisodeStarts as usize], h.n_episodes),
+        observations: region(w, o[Array::Observations as usize], n),
+        visible: region(w, o[Array::Visible as usize], n),
     }
 }

@@ -29,6 +29,7 @@ fn tiny_spec() -> EnvSpec {
         horizon: None,
         reward_scale: 1.0,
         options: String::new(),
+        symbols: crate::SymbolSpec::default(),
     }
 }
 
@@ -142,7 +143,6 @@ fn the_wire_layouts_are_as_documented() {
         ],
         [4, 8, 16, 24, 32]
     );
-    assert_eq!(size_of::<BatchHeader>(), 120);
     assert_eq!(
         [
             offset_of!(BatchHeader, actor_id),
@@ -159,7 +159,8 @@ fn the_wire_layouts_are_as_documented() {
         ],
         [4, 8, 16, 24, 32, 36, 40, 44, 48, 56, 64]
     );
-    assert_eq!(size_of::<SpecMessage>(), 312);
+    assert_eq!(size_of::<BatchHeader>(), 136);
+    assert_eq!(size_of::<SpecMessage>(), 328);
     assert_eq!(
         [
             offset_of!(SpecMessage, actor_id),
@@ -172,8 +173,12 @@ fn the_wire_layouts_are_as_documented() {
             offset_of!(SpecMessage, options_len),
             offset_of!(SpecMessage, id),
             offset_of!(SpecMessage, options),
+            offset_of!(SpecMessage, observation_symbols),
+            offset_of!(SpecMessage, visible_symbols),
+            offset_of!(SpecMessage, window),
+            offset_of!(SpecMessage, actions_shown),
         ],
-        [4, 8, 16, 24, 32, 40, 48, 52, 56, 120]
+        [4, 8, 16, 24, 32, 40, 48, 52, 56, 120, 312, 316, 320, 324]
     );
     assert_eq!(size_of::<DescriptionHeader>(), 16);
     assert_eq!(
@@ -209,8 +214,9 @@ fn the_wire_layouts_are_as_documented() {
         n_steps: 5,
         n_episodes: 2,
     };
-    // inputs 60 bytes -> 8 words, actions 20 -> 3, rewards 3, flags 1 and 1, probs 3.
-    assert_eq!(layout(&shape), ([0, 8, 11, 14, 15, 16, 19], 20));
+    // inputs 60 bytes -> 8 words, actions 20 -> 3, rewards 3, flags 1 and 1, probs 3,
+    // episode starts 1, observations 3, visible 3.
+    assert_eq!(layout(&shape), ([0, 8, 11, 14, 15, 16, 19, 20, 23], 26));
     // The description example parses and builds its network.
     let doc = include_str!("../../../../docs/wire-protocol.md");
     let example = doc
@@ -334,6 +340,12 @@ fn an_actor_announces_its_spec_and_learns_the_network_from_the_learner() {
         horizon: None,
         reward_scale: 1.0,
         options: "listen_accuracy=0.85".into(),
+        symbols: crate::SymbolSpec {
+            observations: 3,
+            visible: 0,
+            window: 2,
+            actions_shown: true,
+        },
     };
     // The actor starts first: its announcement waits in the spec history until the
     // learner shows up.

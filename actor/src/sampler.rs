@@ -564,9 +564,9 @@ mod tests_support {
     use protocol::transport::{ActorTransport, LearnerEvent, LearnerTransport};
     use protocol::{NetworkConfig, SlotBatch};
 
-    /// Samples slot 0 of iteration 1 with the initial weights of `seed` times `scale`.
-    pub fn sampled_scaled(id: &str, copies: u32, steps: u32, seed: u64, scale: f64) -> SlotBatch {
-        let env = make_env(&EnvConfig::new(id)).unwrap();
+    /// A sampler for `env` with the default network, holding its initial weights of `seed`
+    /// times `scale` as policy version 1.
+    pub fn sampler_for<E: Env + Clone>(env: E, seed: u64, scale: f64) -> SlotSampler<E> {
         let spec = env.spec().clone();
         let net = Network::new(&NetworkConfig::default(), spec.input_dim, spec.n_actions).unwrap();
         let params: Vec<f32> = net
@@ -583,6 +583,12 @@ mod tests_support {
                 params: params.into(),
             })
             .unwrap();
+        sampler
+    }
+
+    /// Samples slot 0 of iteration 1 with the initial weights of `seed` times `scale`.
+    pub fn sampled_scaled(id: &str, copies: u32, steps: u32, seed: u64, scale: f64) -> SlotBatch {
+        let mut sampler = sampler_for(make_env(&EnvConfig::new(id)).unwrap(), seed, scale);
         let item = WorkItem {
             iteration: 1,
             policy_version: 1,
@@ -692,7 +698,6 @@ mod fault_tests {
     use super::*;
     use crate::env::{EnvRng, Step};
     use crate::registry::{AnyEnv, EnvConfig, make_env};
-    use protocol::NetworkConfig;
 
     /// FVRS with one thing wrong from its third step on.
     #[derive(Clone)]
@@ -752,21 +757,7 @@ mod fault_tests {
                 steps: 0,
                 fault,
             };
-            let net = Network::new(&NetworkConfig::default(), 115, 5).unwrap();
-            let params: Vec<f32> = net
-                .init(&mut stream_rng(1, &[]))
-                .iter()
-                .map(|&p| p as f32)
-                .collect();
-            let mut sampler = SlotSampler::new(env, net);
-            sampler
-                .set_weights(&Weights {
-                    policy_version: 1,
-                    iteration: 0,
-                    n_candidates: 1,
-                    params: params.into(),
-                })
-                .unwrap();
+            let mut sampler = super::tests_support::sampler_for(env, 1, 1.0);
             let item = WorkItem {
                 iteration: 0,
                 policy_version: 1,

@@ -165,7 +165,7 @@ pub struct Exploration {
     c: f64,
     depth: usize,
     budget: usize,
-    layout: Window,
+    window: Window,
     factors: Vec<Factor>,
 }
 
@@ -179,17 +179,17 @@ impl Exploration {
         if config.model == ModelKind::None {
             return Ok(None);
         }
-        let layout = Window::of(spec)?;
+        let window = Window::of(spec)?;
         let depth = config.depth.unwrap_or(DEFAULT_DEPTH);
         let prior = config.prior.unwrap_or_default();
         let bonus = config.bonus.unwrap_or_default();
         let mut targets = Vec::new();
-        if layout.positions() > 0 {
+        if window.positions() > 0 {
             targets.push(Target::Position);
         }
         match config.model {
-            ModelKind::CtsTimestep => targets.extend((0..layout.rows).map(Target::Row)),
-            ModelKind::FacCts => targets.extend((0..layout.obs_bits()).map(Target::Bit)),
+            ModelKind::CtsTimestep => targets.extend((0..window.rows).map(Target::Row)),
+            ModelKind::FacCts => targets.extend((0..window.obs_bits()).map(Target::Bit)),
             ModelKind::None => unreachable!("handled above"),
         }
         if bonus == Bonus::Ucb {
@@ -197,20 +197,20 @@ impl Exploration {
         }
         // FAC-CTS keys a row by its context and symbol packed into 64 bits (`Factor::learn`):
         // at most 3 + 2 * 15 + 10 bits for the built-in envs.
-        let action_bits = (u64::BITS - (layout.row_actions as u64).leading_zeros()) as usize;
-        if config.model == ModelKind::FacCts && action_bits + 2 * depth + layout.obs_bits() > 64 {
+        let action_bits = (u64::BITS - (window.row_actions as u64).leading_zeros()) as usize;
+        if config.model == ModelKind::FacCts && action_bits + 2 * depth + window.obs_bits() > 64 {
             return Err(format!(
                 "[exploration] depth = {depth}: too deep a FAC-CTS context for env `{}` ({} \
                  observation bits)",
                 spec.id,
-                layout.obs_bits()
+                window.obs_bits()
             ));
         }
         // The timestep model's symbols pack an observation with the action before it.
         if config.model == ModelKind::CtsTimestep
-            && layout
+            && window
                 .obs_codes()
-                .checked_mul(layout.row_actions as u32 + 1)
+                .checked_mul(window.row_actions as u32 + 1)
                 .and_then(|n| n.checked_add(1))
                 .is_none()
         {
@@ -218,14 +218,14 @@ impl Exploration {
                 "[exploration] model = \"cts-timestep\": env `{}`'s {} observations with {} \
                  actions are more symbols than a tree takes (2^32)",
                 spec.id,
-                layout.obs_codes(),
-                layout.row_actions
+                window.obs_codes(),
+                window.row_actions
             ));
         }
         let share = config.node_budget.unwrap_or(DEFAULT_NODE_BUDGET) / targets.len();
         let mut factors = Vec::with_capacity(targets.len());
         for target in targets {
-            let (tree_depth, alphabet) = shape(target, &layout, depth, spec.n_actions);
+            let (tree_depth, alphabet) = shape(target, &window, depth, spec.n_actions);
             factors.push(Factor {
                 target,
                 tree: Cts::new(tree_depth, alphabet, prior, share.max(1)),
@@ -237,7 +237,7 @@ impl Exploration {
             c: config.c.unwrap_or(DEFAULT_C),
             depth,
             budget: config.node_budget.unwrap_or(DEFAULT_NODE_BUDGET),
-            layout,
+            window,
             factors,
         }))
     }
@@ -272,14 +272,14 @@ impl Exploration {
     pub fn bonuses(&mut self, batch: &IterationBatch) -> (Vec<f64>, ExplorationMetrics) {
         let n = batch.len();
         let actions = &batch.actions[..];
-        let steps: Vec<Rows> = self.layout.rows_of(batch);
+        let steps: Vec<Rows> = self.window.rows_of(batch);
         let positions = &batch.visible[..];
-        let (layout, depth) = (&self.layout, self.depth);
+        let (window, depth) = (&self.window, self.depth);
         // Each factor's (rho, rho') per step; factors are independent.
         let per_factor: Vec<Vec<(LogProduct, LogProduct)>> = self
             .factors
             .par_iter_mut()
-            .map(|f| f.learn(layout, depth, &steps, positions, actions))
+            .map(|f| f.learn(window, depth, &steps, positions, actions))
             .collect();
         let mut bonuses = Vec::with_capacity(n);
         for i in 0..n {
@@ -420,14 +420,14 @@ fn row_symbol(row: &Row, row_actions: usize) -> u32 {
 }
 
 /// A factor's tree depth and alphabet.
-fn shape(target: Target, layout: &Window, depth: usize, n_actions: usize) -> (usize, u32) {
-    let has_action = usize::from(layout.row_actions > 0);
+fn shape(target: Target, window: &Window, depth: usize, n_actions: usize) -> (usize, u32) {
+    let has_action = usize::from(window.row_actions > 0);
     match target {
         Target::Row(_) => (
             depth,
-            1 + layout.obs_codes() * (layout.row_actions as u32 + 1),
+            1 + window.obs_codes() * (window.row_actions as u32 + 1),
         ),
-        Target::Position => (0, layout.positions().max(2)),
+        Target::Position => (0, window.positions().max(2)),
         Target::Bit(j) => (has_action + depth + j, 2),
         Target::Action => (1, n_actions as u32),
     }
@@ -490,7 +490,7 @@ impl Factor {
     /// learnt them all, oldest row first.
     fn learn(
         &mut self,
-        layout: &Window,
+        window: &Window,
         depth: usize,
         steps: &[Rows],
         positions: &[u32],
@@ -506,7 +506,7 @@ impl Factor {
         let empty = Row {
             filled: false,
             obs: 0,
-            action: layout.row_actions as u32,
+            action: window.row_actions as u32,
         };
         let row = |rows: &Rows, r: usize| rows.get(r).copied().unwrap_or(empty);
         steps
@@ -517,14 +517,14 @@ impl Factor {
                 Target::Row(r) => {
                     context.clear();
                     context.extend(
-                        (1..=depth).map(|d| row_symbol(&row(rows, r + d), layout.row_actions)),
+                        (1..=depth).map(|d| row_symbol(&row(rows, r + d), window.row_actions)),
                     );
                     self.tree
-                        .update(&context, row_symbol(&row(rows, r), layout.row_actions))
+                        .update(&context, row_symbol(&row(rows, r), window.row_actions))
                         .products()
                 }
                 Target::Action => {
-                    let newest = row_symbol(&row(rows, 0), layout.row_actions);
+                    let newest = row_symbol(&row(rows, 0), window.row_actions);
                     self.tree.update(&[newest], actions[i]).products()
                 }
                 Target::Bit(j) => {
@@ -535,20 +535,20 @@ impl Factor {
                     contexts.clear();
                     symbols.clear();
                     keys.clear();
-                    for r in (0..layout.rows).rev() {
+                    for r in (0..window.rows).rev() {
                         let here = row(rows, r);
                         if !here.filled {
                             continue;
                         }
                         let mut key = 0u64;
-                        if layout.row_actions > 0 {
+                        if window.row_actions > 0 {
                             contexts.push(here.action);
                             key = u64::from(here.action);
                         }
                         for d in 1..=depth {
                             let older = row(rows, r + d);
                             let bit = if older.filled {
-                                layout.bit(older.obs, j)
+                                window.bit(older.obs, j)
                             } else {
                                 2
                             };
@@ -556,11 +556,11 @@ impl Factor {
                             key = key << 2 | u64::from(bit);
                         }
                         for b in (0..j).rev() {
-                            let bit = layout.bit(here.obs, b);
+                            let bit = window.bit(here.obs, b);
                             contexts.push(bit);
                             key = key << 1 | u64::from(bit);
                         }
-                        let x = layout.bit(here.obs, j);
+                        let x = window.bit(here.obs, j);
                         symbols.push(x);
                         keys.push(key << 1 | u64::from(x));
                     }

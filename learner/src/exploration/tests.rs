@@ -498,7 +498,7 @@ fn fac_cts_bonuses_are_the_exact_pseudocounts_of_the_whole_history() {
     let (ours, _) = model.clone().bonuses(&b);
     // The exact form, one history at a time.
     let mut exact = Vec::new();
-    let every_row = model.layout.rows_of(&b);
+    let every_row = model.window.rows_of(&b);
     for (rows, &position) in every_row.iter().zip(&b.visible) {
         let mut items: Vec<Vec<(Vec<u32>, u32)>> = Vec::new();
         for f in &model.factors {
@@ -511,11 +511,11 @@ fn fac_cts_bonuses_are_the_exact_pseudocounts_of_the_whole_history() {
                             .map(|d| {
                                 rows.get(r + d)
                                     .filter(|o| o.filled)
-                                    .map_or(2, |o| model.layout.bit(o.obs, j))
+                                    .map_or(2, |o| model.window.bit(o.obs, j))
                             })
                             .collect();
-                        context.extend((0..j).rev().map(|b| model.layout.bit(rows[r].obs, b)));
-                        list.push((context, model.layout.bit(rows[r].obs, j)));
+                        context.extend((0..j).rev().map(|b| model.window.bit(rows[r].obs, b)));
+                        list.push((context, model.window.bit(rows[r].obs, j)));
                     }
                 }
                 _ => unreachable!("FAC-CTS has only bits and the position"),

@@ -1,16 +1,18 @@
-"""`python -m cops_actor --env MODULE:NAME --run-id ID --actor-id N`: serves the environment
-``MODULE.NAME()`` as one actor of a run (what `launcher --actor-cmd` starts, with a wrapper
-script that names the env; the launcher adds `--run-id`, `--actor-id` and `--config`)."""
+"""`cops-actor --env MODULE:NAME --run-id ID --actor-id N` (or `python -m cops_actor ...`):
+serves the environment ``MODULE.NAME()`` as one actor of a run (what `launcher --actor-cmd`
+starts, with a wrapper script that names the env; the launcher adds `--run-id`, `--actor-id`
+and `--config`). ``MODULE`` is imported from the working directory too, as with ``-m``."""
 
 import argparse
 import importlib
+import os
 import sys
 
 from .serve import ServeError, serve
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m cops_actor", description=__doc__)
+    parser = argparse.ArgumentParser(prog="cops-actor", description=__doc__)
     parser.add_argument("--env", required=True, help="MODULE:NAME of an Env class or factory")
     parser.add_argument("--run-id", required=True)
     parser.add_argument("--actor-id", type=int, required=True)
@@ -18,6 +20,9 @@ def main(argv=None) -> int:
     parser.add_argument("--learner-wait-s", type=float, default=600.0)
     args = parser.parse_args(argv)
     module, _, name = args.env.partition(":")
+    # The console script, unlike `python -m`, does not put the working directory on the path.
+    if os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
     try:
         env = getattr(importlib.import_module(module), name or "Env")()
     except (ImportError, AttributeError) as e:

@@ -15,7 +15,7 @@ import numpy as np
 
 from .network import Network
 from .sampler import EnvFault, sample_candidates, sample_slot
-from .services import open_services, run_config
+from .services import leave_run, open_services, run_config
 from .wire import (CLOSED, DESCRIPTION, EVERY_ACTOR, HASH_SCHEME, PROTOCOL_VERSION, SHUTDOWN,
                    WAIT, WORK, CopsWorkAnswer, CopsWorkRequest, batch_layout, spec_payload)
 
@@ -107,8 +107,13 @@ class _End:
         gc.collect()
 
     def wait(self, seconds):
-        """Waits up to ``seconds`` for a wake-up; True if one came."""
-        got = self.wake_me.timed_wait(iox2.Duration.from_secs_f64(max(seconds, 0.001)))
+        """Waits up to ``seconds`` for a wake-up; True if one came. A signal ends the wait
+        (iceoryx2 raises for it); the next ``tend`` stops the actor."""
+        try:
+            got = self.wake_me.timed_wait(iox2.Duration.from_secs_f64(max(seconds, 0.001)))
+        except iox2.ListenerWaitError:
+            self.stop = True
+            return False
         return bool(got)
 
     def tend(self):
@@ -334,3 +339,4 @@ def serve(env, run_id: str, actor_id: int, *, learner_wait=600.0, silence=120.0,
         for s, handler in previous.items():
             signal.signal(s, handler)
         end.close()
+        leave_run(run_id)

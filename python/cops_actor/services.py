@@ -3,6 +3,7 @@ with (docs/wire-protocol.md, "Transport, names, limits"): a service opened with 
 settings is refused, or refuses the learner."""
 
 import ctypes
+import os
 from dataclasses import dataclass
 
 import iceoryx2 as iox2
@@ -79,3 +80,34 @@ def open_services(run_id: str, node_name: str) -> Services:
         description=pubsub("description", iox2.Slice[ctypes.c_uint8], CopsDescriptionHeader,
                            history=1, buffer=1, overflow=True, publishers=1, subscribers=a),
     )
+
+
+def run_files(run_id: str):
+    """Every file of run ``run_id`` in /dev/shm and /tmp/iceoryx2 (at any depth)."""
+    prefix = f"cops_{run_id}_"
+    found = []
+    for top in ("/dev/shm", "/tmp/iceoryx2"):
+        for folder, _, names in os.walk(top):
+            found.extend(os.path.join(folder, n) for n in names if n.startswith(prefix))
+    return found
+
+
+def leave_run(run_id: str) -> int:
+    """Call after this process dropped its end of run ``run_id``: when no process of the run
+    is left alive, removes every file of the run (iceoryx2 keeps a per-prefix management file
+    by design, and dead nodes leave theirs); the last process out cleans up. Returns how many
+    files went (the Rust twin is ``protocol::transport::iceoryx::leave_run``)."""
+    try:
+        states = iox2.Node.list(iox2.ServiceType.Ipc, run_config(run_id))
+    except Exception:  # nothing to list: nothing of the run is left to judge by
+        return 0
+    if any(type(state).__name__ == "Alive" for state in states):
+        return 0
+    removed = 0
+    for path in run_files(run_id):
+        try:
+            os.remove(path)
+            removed += 1
+        except OSError:
+            pass
+    return removed

@@ -51,3 +51,60 @@ def test_minigrid_over_one_and_two_python_actors_gives_the_same_metrics(tmp_path
     one = deterministic(run(tmp_path, "one", script, actors=1, iterations=3, config=config))
     two = deterministic(run(tmp_path, "two", script, actors=2, iterations=3, config=config))
     assert len(one) == 4 and one == two
+
+
+class _Toy(gym.Env):
+    """A tiny env whose observation space is ``space``; ``obs`` gives each step's value."""
+
+    def __init__(self, space, obs):
+        self.observation_space, self.action_space = space, gym.spaces.Discrete(2)
+        self._obs, self.t = obs, 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._obs(0), {}
+
+    def step(self, action):
+        self.t += 1
+        return self._obs(self.t), 1.0, self.t >= 5, False, {}
+
+
+def _adapter(space, obs, **kwargs):
+    from cops_actor.gym import GymEnv
+    return GymEnv(lambda: _Toy(space, obs), "toy", history=2, **kwargs)
+
+
+@pytest.mark.parametrize("space,obs,said", [
+    (gym.spaces.Box(0.0, 1.0, (3,)), lambda t: np.zeros(4, np.float32),
+     "observation of shape (4,) does not match the space's (3,)"),
+    (gym.spaces.Box(0.0, 1.0, (2, 2)), lambda t: np.zeros(4, np.float32),
+     "observation of shape (4,) does not match the space's (2, 2)"),
+    (gym.spaces.Box(0.0, 1.0, (3,)), lambda t: np.array([0.5, 2.0, 0.0], np.float32),
+     "observation value 1 is 2.0, outside the space's [0.0, 1.0]"),
+    (gym.spaces.Discrete(3), lambda t: 3, "observation 3 is not in Discrete(3)"),
+    (gym.spaces.MultiBinary(3), lambda t: np.array([0, 2, 1]), "values other than 0 and 1"),
+])
+def test_an_observation_that_does_not_fit_its_space_is_named(space, obs, said):
+    with pytest.raises(ValueError, match=".*") as e:
+        _adapter(space, obs).reset(stream(1, [0]))
+    assert said in str(e.value)
+
+
+def test_discrete_and_multibinary_observations_carry_symbols_and_a_box_none():
+    from cops_actor import NO_OBSERVATION
+    env = _adapter(gym.spaces.Discrete(4, start=1), lambda t: 1 + t % 4)
+    assert env.spec().symbols.observations == 4 and env.spec().symbols.window == 2
+    env.reset(stream(1, [0]))
+    env.step(0, stream(1, [0]))
+    assert env.symbol() == 1
+    bits = _adapter(gym.spaces.MultiBinary(3), lambda t: np.array([1, 0, 1]))
+    bits.reset(stream(1, [0]))
+    assert bits.spec().symbols.observations == 8 and bits.symbol() == 5
+    box = _adapter(gym.spaces.Box(0.0, 1.0, (3,)), lambda t: np.full(3, 0.25, np.float32))
+    box.reset(stream(1, [0]))
+    assert not box.spec().symbols.declared() and box.symbol() == NO_OBSERVATION
+    mapped = _adapter(gym.spaces.Box(0.0, 1.0, (3,)), lambda t: np.full(3, 0.75, np.float32),
+                      symbol=(lambda o: int(o[0] > 0.5), 2))
+    mapped.reset(stream(1, [0]))
+    assert mapped.spec().symbols.observations == 2 and mapped.symbol() == 1

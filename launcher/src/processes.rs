@@ -167,6 +167,23 @@ fn open_log(path: &Path, what: &str) -> crate::Result<File> {
     Ok(log)
 }
 
+/// Appends `line` to a process's log, marked as the launcher's (best effort: the log is
+/// evidence, not a place a failure may hide).
+fn note_in_log(path: &Path, line: &str) {
+    use std::io::Write;
+    if let Ok(mut log) = std::fs::OpenOptions::new().append(true).open(path) {
+        let _ = writeln!(log, "--- launcher: {line} ---");
+    }
+}
+
+/// Removes a metrics file that holds no iteration (its header alone): a run that failed
+/// before its first iteration leaves no empty table to be mistaken for a result.
+fn remove_if_headers_only(metrics: &Path) {
+    if std::fs::read_to_string(metrics).is_ok_and(|t| t.lines().count() <= 1) {
+        let _ = std::fs::remove_file(metrics);
+    }
+}
+
 /// Makes `command`'s child get SIGTERM when the launcher dies, however it dies (a `kill -9`
 /// leaves no chance to clean up otherwise): the learner then checkpoints and removes the
 /// run's shared memory, and no actor outlives the run. Linux's parent-death signal fires
@@ -448,8 +465,6 @@ pub fn run_processes(
         if let Some(failed) = team.all_gone().filter(|_| options.listen.is_none()) {
             let since = *all_gone_since.get_or_insert(now);
             if !failed.is_empty() || since.elapsed() > ALL_ACTORS_GONE_GRACE {
-                stop_learner(&mut learner)?;
-                protocol::transport::iceoryx::remove_run_files(options.run_id);
                 let reason = if failed.is_empty() {
                     format!(
                         "every actor exited on its own while the learner still waited for work (see {})",
@@ -458,6 +473,14 @@ pub fn run_processes(
                 } else {
                     failed.join("; ")
                 };
+                // The learner's own log would say only "stopped by a signal".
+                note_in_log(
+                    &dir.join("learner.log"),
+                    &format!("stopping the learner: no actor is left: {reason}"),
+                );
+                stop_learner(&mut learner)?;
+                protocol::transport::iceoryx::remove_run_files(options.run_id);
+                remove_if_headers_only(&dir.join("metrics.csv"));
                 crate::fail!("no actor is left: {reason}");
             }
         }

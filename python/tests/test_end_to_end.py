@@ -174,3 +174,7 @@ def test_an_env_that_always_fails_is_given_up_after_three_starts_and_quoted(tmp_
     assert "step 1: step raised ValueError: the door is stuck" in last, out.stderr
     log = (run_dir / "actor-0.log").read_text()
     assert log.count("--- actor 0 started") == 3
+    # The learner's log says why it stopped, and no header-only metrics table is left.
+    assert "--- launcher: stopping the learner: no actor is left: actor 0 exited" \
+        in (run_dir / "learner.log").read_text()
+    assert not (run_dir / "metrics.csv").exists()

@@ -326,11 +326,34 @@ pub fn compose(o: &Overrides) -> Result<RunConfig, ConfigError> {
         return Ok(config);
     }
     let env = actor::make_env(&config.env).map_err(|e| ConfigError(e.to_string()))?;
-    let spec = actor::Env::spec(&env);
+    check_against(&config, actor::Env::spec(&env))?;
+    Ok(config)
+}
+
+/// [`compose`] for an env the caller holds, a user's own included (`custom:` ids need no
+/// `--actor-cmd` here): the network and the exploration model are checked against its
+/// `spec`, whose id the config's `[env] id` must be.
+pub fn compose_for(o: &Overrides, spec: &protocol::EnvSpec) -> Result<RunConfig, ConfigError> {
+    let config = compose(&Overrides {
+        custom_actor: true,
+        ..o.clone()
+    })?;
+    if config.env.id != spec.id {
+        return Err(ConfigError(format!(
+            "[env] id = \"{}\": the env given is `{}`",
+            config.env.id, spec.id
+        )));
+    }
+    check_against(&config, spec)?;
+    Ok(config)
+}
+
+/// The network fits `spec` and the exploration model can read it.
+fn check_against(config: &RunConfig, spec: &protocol::EnvSpec) -> Result<(), ConfigError> {
     protocol::Network::new(&config.network, spec.input_dim, spec.n_actions)
         .map_err(|e| ConfigError(e.to_string()))?;
     Exploration::for_run(&config.exploration, spec, config.algorithm.algo).map_err(ConfigError)?;
-    Ok(config)
+    Ok(())
 }
 
 #[cfg(test)]

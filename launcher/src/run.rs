@@ -77,8 +77,29 @@ impl InProcessRun {
         actor_threads: usize,
         timeouts: ActorTimeouts,
     ) -> crate::Result<Self> {
-        let env = actor::make_env(&config.env)?;
+        Self::start_env(
+            actor::make_env(&config.env)?,
+            config,
+            actor_threads,
+            timeouts,
+        )
+    }
+
+    /// [`InProcessRun::start_with`] for `env`, any [`actor::Env`]: a user's own, registered
+    /// nowhere (`config.env.id` must be its spec's).
+    pub fn start_env<E: actor::Env + Clone + 'static>(
+        env: E,
+        config: &RunConfig,
+        actor_threads: usize,
+        timeouts: ActorTimeouts,
+    ) -> crate::Result<Self> {
         let spec = actor::Env::spec(&env).clone();
+        crate::ensure!(
+            spec.id == config.env.id,
+            "the config's env `{}` is not the env given, `{}`",
+            config.env.id,
+            spec.id
+        );
         let learner = Learner::new(
             spec.clone(),
             &config.network,
@@ -191,9 +212,38 @@ pub fn train_in_process_until(
     actor_threads: usize,
     resume: bool,
     stop: &std::sync::atomic::AtomicBool,
+    on_iteration: impl FnMut(&TrainMetrics, &Diagnostics),
+) -> crate::Result<Vec<TrainMetrics>> {
+    let env = actor::make_env(&config.env)?;
+    train_env_until(env, config, dir, actor_threads, resume, stop, on_iteration)
+}
+
+/// Trains `env`, any [`actor::Env`] (a user's own, registered nowhere), in this process with
+/// `actor_threads` actor threads: what `launcher --actors 0` does for a built-in env, with
+/// the same metrics, checkpoints and determinism. `config` is [`crate::config::compose_for`]'s
+/// for the env's spec; the run directory must exist ([`create_run_dir`]).
+pub fn train_env_in_process<E: actor::Env + Clone + 'static>(
+    env: E,
+    config: &RunConfig,
+    dir: &Path,
+    actor_threads: usize,
+    on_iteration: impl FnMut(&TrainMetrics, &Diagnostics),
+) -> crate::Result<Vec<TrainMetrics>> {
+    let never = std::sync::atomic::AtomicBool::new(false);
+    train_env_until(env, config, dir, actor_threads, false, &never, on_iteration)
+}
+
+/// [`train_env_in_process`], optionally resuming, stopping once `stop` turns true.
+pub fn train_env_until<E: actor::Env + Clone + 'static>(
+    env: E,
+    config: &RunConfig,
+    dir: &Path,
+    actor_threads: usize,
+    resume: bool,
+    stop: &std::sync::atomic::AtomicBool,
     mut on_iteration: impl FnMut(&TrainMetrics, &Diagnostics),
 ) -> crate::Result<Vec<TrainMetrics>> {
-    let run = InProcessRun::start(config, actor_threads)?;
+    let run = InProcessRun::start_env(env, config, actor_threads, ActorTimeouts::default())?;
     let InProcessRun {
         learner,
         mut transport,

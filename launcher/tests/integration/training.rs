@@ -505,3 +505,115 @@ fn a_run_with_an_exploration_model_resumes_bit_identically() {
         std::fs::remove_dir_all(dir).unwrap();
     }
 }
+
+/// A user's own env, registered nowhere: a corridor of 5 cells, start in the middle; the
+/// robot sees only whether it stands at an end (symbol 1) or not (0), with the move that led
+/// there. +1 for the right end, -1 for the left one, both terminal.
+#[derive(Clone)]
+struct Corridor {
+    spec: protocol::EnvSpec,
+    at: usize,
+    rows: Vec<(u32, Option<usize>)>,
+    clock: actor::EpisodeClock,
+}
+
+impl Corridor {
+    fn new() -> Self {
+        let spec = protocol::EnvSpec {
+            id: "custom:corridor".into(),
+            input_dim: 2 * 4,
+            n_actions: 2,
+            discount: 0.95,
+            horizon: Some(20),
+            reward_scale: 1.0,
+            options: String::new(),
+            symbols: protocol::SymbolSpec {
+                observations: 2,
+                visible: 0,
+                window: 2,
+                actions_shown: true,
+            },
+        };
+        Self {
+            clock: actor::EpisodeClock::new(spec.horizon),
+            spec,
+            at: 2,
+            rows: Vec::new(),
+        }
+    }
+}
+
+impl actor::Env for Corridor {
+    fn spec(&self) -> &protocol::EnvSpec {
+        &self.spec
+    }
+    fn reset(&mut self, _rng: &mut actor::EnvRng) {
+        self.at = 2;
+        self.rows = vec![(0, None)];
+        self.clock.restart();
+    }
+    fn step(&mut self, action: usize, rng: &mut actor::EnvRng) -> actor::Step {
+        use protocol::Draw;
+        // The move slips one time in five.
+        let right = (action == 1) != rng.chance(protocol::Chance::new(0.2));
+        self.at = if right { self.at + 1 } else { self.at - 1 };
+        let end = self.at == 0 || self.at == 4;
+        self.rows.insert(0, (u32::from(end), Some(action)));
+        self.rows.truncate(2);
+        actor::Step {
+            reward: if self.at == 4 {
+                1.0
+            } else if self.at == 0 {
+                -1.0
+            } else {
+                0.0
+            },
+            terminated: end,
+            truncated: self.clock.tick(end),
+        }
+    }
+    fn write_input(&self, input: &mut [f32]) {
+        input.fill(0.0);
+        for (row, &(seen, action)) in input.chunks_exact_mut(4).zip(&self.rows) {
+            row[seen as usize] = 1.0;
+            if let Some(a) = action {
+                row[2 + a] = 1.0;
+            }
+        }
+    }
+    fn symbol(&self) -> actor::Symbol {
+        actor::Symbol::observation(self.rows[0].0)
+    }
+}
+
+#[test]
+fn a_users_own_env_trains_in_process_with_the_bonus_and_the_same_metrics_for_any_actors() {
+    use launcher::config::compose_for;
+    use launcher::run::train_env_in_process;
+    let spec = actor::Env::spec(&Corridor::new()).clone();
+    let overrides = |id: &str| Overrides {
+        config_text: Some((
+            "corridor.toml".into(),
+            format!(
+                "[env]\nid = \"{id}\"\n[network]\nkind = \"mlp\"\nhidden = [8]\n\
+                 [sampling]\nsteps_per_iteration = 500\n[exploration]\nmodel = \"cts-timestep\"\n"
+            ),
+        )),
+        iterations: Some(5),
+        seed: Some(3),
+        ..Overrides::default()
+    };
+    let config = compose_for(&overrides("custom:corridor"), &spec).unwrap();
+    let train = |threads| {
+        let dir = tempdir();
+        train_env_in_process(Corridor::new(), &config, &dir, threads, |_, _| {}).unwrap()
+    };
+    let one = train(1);
+    assert_eq!(one.len(), 5);
+    assert_eq!(text(&one), text(&train(3)));
+    let bonus = one[4].exploration.expect("exploration metrics").bonus_mean;
+    assert!(bonus > 0.0, "{bonus}");
+    // A config for another env is refused on one line.
+    let other = compose_for(&overrides("custom:tiger"), &spec).unwrap_err();
+    assert!(other.0.contains("custom:corridor"), "{other}");
+}

@@ -44,6 +44,15 @@ const BLOCK: usize = 64;
 const ENV_STREAM: u64 = 0;
 const POLICY_STREAM: u64 = 1;
 
+/// The env's and the policy's streams of evaluation episode `i` below `seed`: what
+/// [`run_network_episodes`] and an actor given evaluation work both draw from.
+pub fn episode_streams(seed: u64, i: u64) -> (StreamRng, StreamRng) {
+    (
+        stream_rng(seed, &[i, ENV_STREAM]),
+        stream_rng(seed, &[i, POLICY_STREAM]),
+    )
+}
+
 /// One finished episode.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Episode {
@@ -109,13 +118,9 @@ where
     blocks
         .into_par_iter()
         .flat_map_iter(|(first, count)| {
-            let ids = first as u64..(first + count) as u64;
-            let env_rngs = ids
-                .clone()
-                .map(|i| stream_rng(seed, &[i, ENV_STREAM]))
-                .collect();
-            let mut policy_rngs: Vec<StreamRng> =
-                ids.map(|i| stream_rng(seed, &[i, POLICY_STREAM])).collect();
+            let (env_rngs, mut policy_rngs): (Vec<_>, Vec<StreamRng>) = (first..first + count)
+                .map(|i| episode_streams(seed, i as u64))
+                .unzip();
             let mut copies = VecEnv::new(vec![env.clone(); count], env_rngs);
             for c in 0..count {
                 copies.finish_after_episode(c);

@@ -138,6 +138,12 @@ pub fn run_actor_with<T: ActorTransport, E: Env + Clone>(
             ))
             .into());
         }
+        if item.evaluation.is_some() && held != 1 {
+            return Err(TransportError::Other(format!(
+                "work answer: evaluation episodes, the weights hold {held} candidates"
+            ))
+            .into());
+        }
         sampler.sample(&item, actor_id)?;
         let shape = sampler.shape();
         transport.send_batch_with(shape, &mut |out| sampler.write(out))?;

@@ -9,10 +9,11 @@
 //! not depend on which copies run beside it or which process runs the slot.
 
 use protocol::network::RowScratch;
-use protocol::transport::{BatchShape, SlotBatchMut, Weights, WorkItem};
+use protocol::transport::{BatchShape, Evaluation, SlotBatchMut, Weights, WorkItem};
 use protocol::{BatchMeta, Draw, Network, stream_rng};
 
 use crate::env::{Env, Symbol};
+use crate::rollout::{ActionChoice, episode_streams};
 use crate::vec_env::{CopyStep, VecEnv};
 
 /// Stream purposes below a copy's path.
@@ -220,7 +221,63 @@ impl<E: Env + Clone> SlotSampler<E> {
         if let Some((begin, end)) = item.candidates {
             return self.sample_candidates(item, begin, end);
         }
+        if let Some(evaluation) = item.evaluation {
+            return self.sample_episodes(item, evaluation);
+        }
         self.sample_steps(item)
+    }
+
+    /// Evaluation: episodes `begin..end` of the policy, one copy each in lockstep, episode
+    /// i from [`crate::rollout::episode_streams`] at `(seed, i)`, staged in episode order.
+    fn sample_episodes(&mut self, item: &WorkItem, e: Evaluation) -> Result<(), EnvFault> {
+        let p = self.network.n_params();
+        self.params.truncate(p);
+        let (begin, end) = e.episodes;
+        let count = end.saturating_sub(begin) as usize;
+        let choice = ActionChoice::greedy_if(e.greedy);
+        let (env_rngs, mut policy_rngs): (Vec<_>, Vec<_>) = (begin..end)
+            .map(|i| episode_streams(item.seed, u64::from(i)))
+            .unzip();
+        let mut envs = VecEnv::new(vec![self.env.clone(); count], env_rngs);
+        self.staging.resize_with(count, Staging::default);
+        self.staging.truncate(count);
+        for (c, s) in self.staging.iter_mut().enumerate() {
+            s.clear();
+            s.episode_starts.push(0);
+            envs.finish_after_episode(c);
+        }
+        let (d, a) = (self.network.input_dim(), self.network.n_actions());
+        let mut inputs = vec![0.0f32; count * d];
+        let mut probs = vec![0.0f64; a];
+        let mut actions = vec![0usize; count];
+        let mut picked = vec![0.0f32; count];
+        let mut symbols = vec![Symbol::NONE; count];
+        let mut outcomes = vec![CopyStep::default(); count];
+        let spec = self.env.spec().clone();
+        while envs.active() > 0 {
+            envs.write_inputs(&mut inputs);
+            for c in 0..count {
+                if !envs.is_active(c) {
+                    continue;
+                }
+                symbols[c] = envs.env(c).symbol();
+                let x = &inputs[c * d..(c + 1) * d];
+                self.network
+                    .probabilities(&self.params, x, &mut self.scratch, &mut probs);
+                actions[c] = choice.pick(&probs, &mut policy_rngs[c]);
+                picked[c] = probs[actions[c]] as f32;
+            }
+            envs.step(&actions, &mut outcomes);
+            for c in 0..count {
+                let out = outcomes[c];
+                if out.stepped {
+                    let row = &inputs[c * d..(c + 1) * d];
+                    let s = &mut self.staging[c];
+                    s.push(&spec, c, row, symbols[c], actions[c], out.step, picked[c])?;
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Evolution strategies: one whole episode for each candidate `begin..end`, candidate
@@ -472,6 +529,7 @@ mod tests {
             steps_per_copy: steps,
             seed: 11,
             candidates: None,
+            evaluation: None,
         }
     }
 
@@ -597,6 +655,7 @@ mod tests_support {
             steps_per_copy: steps,
             seed,
             candidates: None,
+            evaluation: None,
         };
         sampler.sample(&item, 0).unwrap();
         let mut learner = InProcessLearner::new();
@@ -766,6 +825,7 @@ mod fault_tests {
                 steps_per_copy: 40,
                 seed: 2,
                 candidates: None,
+                evaluation: None,
             };
             let e = sampler.sample(&item, 0).unwrap_err().to_string();
             assert!(

@@ -103,7 +103,7 @@ mod tests {
         let bytes = bytes_of(&answer).to_vec();
         assert_eq!(message::<WorkAnswerMessage>(&bytes, "answer"), Ok(answer));
         let err = message::<WorkAnswerMessage>(&bytes[1..], "answer").unwrap_err();
-        assert!(err.contains("55 bytes, expected 56"), "{err}");
+        assert!(err.contains("71 bytes, expected 72"), "{err}");
     }
 
     #[test]

@@ -102,7 +102,7 @@ fn lock_run_dir(dir: &Path) -> Result<std::fs::File> {
 }
 
 /// The last line of `path` that says something, for an error message.
-fn last_line(path: &Path) -> Option<String> {
+pub(crate) fn last_line(path: &Path) -> Option<String> {
     let text = std::fs::read_to_string(path).ok()?;
     text.lines()
         .rev()
@@ -112,7 +112,7 @@ fn last_line(path: &Path) -> Option<String> {
 
 /// `--actor-cmd` must name an executable file: found out before anything is created, not as
 /// an OS error from the first spawn.
-fn check_actor_cmd(cmd: &Path) -> std::result::Result<(), ConfigError> {
+pub(crate) fn check_actor_cmd(cmd: &Path) -> std::result::Result<(), ConfigError> {
     use std::os::unix::fs::PermissionsExt;
     let why = match std::fs::metadata(cmd) {
         Err(e) => e.to_string(),
@@ -121,6 +121,12 @@ fn check_actor_cmd(cmd: &Path) -> std::result::Result<(), ConfigError> {
         Ok(_) => return Ok(()),
     };
     Err(ConfigError(format!("--actor-cmd {}: {why}", cmd.display())))
+}
+
+/// The actor command a run in `dir` was launched with (`launch.toml`), if any.
+pub fn recorded_actor_cmd(dir: &Path) -> Option<PathBuf> {
+    let text = std::fs::read_to_string(dir.join(LAUNCH_FILE)).ok()?;
+    toml::from_str::<Launch>(&text).ok()?.actor_cmd
 }
 
 /// A run ready to start: its config, directory and launch settings, and whether it resumes.

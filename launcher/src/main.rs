@@ -98,6 +98,14 @@ enum Tool {
         /// Also write one CSV line per run to FILE (replaced if it exists).
         #[arg(long, value_name = "FILE")]
         csv: Option<PathBuf>,
+        /// Step the env with this actor binary (called with `--run-id ID --actor-id N
+        /// --config RUN_DIR/config.toml`) [default: a custom env's own, from its
+        /// launch.toml; a built-in env runs in this process].
+        #[arg(long, value_name = "PATH")]
+        actor_cmd: Option<PathBuf>,
+        /// Actor processes for an evaluation through actors [default: the cores].
+        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=16))]
+        actors: Option<u64>,
     },
 }
 
@@ -126,7 +134,20 @@ fn tool(tool: Tool) -> launcher::Result<()> {
             seed,
             greedy,
             csv,
-        } => tools::eval(&runs, episodes, seed, greedy, csv.as_deref()),
+            actor_cmd,
+            actors,
+        } => tools::eval(
+            &runs,
+            episodes,
+            seed,
+            greedy,
+            csv.as_deref(),
+            &launcher::eval::Runner {
+                actor_cmd,
+                actors: actors.map(|n| n as usize),
+            },
+            &STOP,
+        ),
     }
 }
 

@@ -189,7 +189,7 @@ fn remove_if_headers_only(metrics: &Path) {
 /// run's shared memory, and no actor outlives the run. Linux's parent-death signal fires
 /// when the spawning thread ends, so children are spawned from the supervising thread,
 /// which outlives them.
-fn die_with_launcher(command: &mut Command) -> &mut Command {
+pub(crate) fn die_with_launcher(command: &mut Command) -> &mut Command {
     use std::os::unix::process::CommandExt;
     // SAFETY: the closure runs in the child between fork and exec and calls only
     // async-signal-safe functions (getpid, getppid, prctl, kill).

@@ -288,6 +288,8 @@ pub fn eval(
     seed: u64,
     greedy: bool,
     csv: Option<&Path>,
+    runner: &crate::eval::Runner,
+    stop: &'static std::sync::atomic::AtomicBool,
 ) -> Result<()> {
     let choice = actor::rollout::ActionChoice::greedy_if(greedy);
     // A file that cannot be written is named before any episode runs.
@@ -304,7 +306,7 @@ pub fn eval(
     }
     let mut reports = Vec::with_capacity(runs.len());
     for run in runs {
-        let r = crate::eval::evaluate(run, episodes.max(1), seed, choice)?;
+        let r = crate::eval::evaluate(run, episodes.max(1), seed, choice, runner, stop)?;
         protocol::say!(
             "{} after {} iterations ({}), {} episodes{}: return {:.4} +- {:.4}, discounted {:.4} +- {:.4}, length {:.1}, {:.1} % ended in a terminal state",
             r.env,

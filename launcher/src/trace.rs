@@ -191,7 +191,8 @@ pub fn trace(
     choice: ActionChoice,
 ) -> crate::Result<Trace> {
     let config = apply_sets(&run_config(run_dir)?, sets)?;
-    let (env, network, params, _, _) = policy_of(run_dir, &config)?;
+    let (env, network, policy) = policy_of(run_dir, &config)?;
+    let params = policy.params;
     let AnyEnv::Pocman(mut env) = env else {
         crate::fail!(
             "trace draws Pocman mazes; this run's env is `{}`",

@@ -455,6 +455,7 @@ impl Learner {
             steps_per_copy: self.sampling.steps_per_copy() as u32,
             seed: self.seed,
             candidates: self.candidate_range(slot),
+            evaluation: None,
         }
     }
 
@@ -488,22 +489,8 @@ impl Learner {
     /// weights. For the evolution strategies, episode e of slot j is candidate
     /// `begin_j + e`'s, and the slot must hold exactly one episode per candidate.
     pub fn check_behaviour(&self, batch: &SlotBatchView<'_>) -> Result<(), String> {
-        let a = self.network.n_actions();
-        let check = |params: &[f64], from: usize, to: usize| -> Result<(), String> {
-            let d = self.network.input_dim();
-            let fwd = self
-                .network
-                .forward(params, &batch.inputs[from * d..to * d]);
-            for t in from..to {
-                let (action, recorded) = (batch.actions[t], batch.behaviour_probs[t]);
-                let ours = fwd.probs()[(t - from) * a + action as usize];
-                if (f64::from(recorded) - ours).abs() > 1e-4 * ours {
-                    return Err(format!(
-                        "step {t}: behaviour probability {recorded} differs from the policy's {ours}"
-                    ));
-                }
-            }
-            Ok(())
+        let check = |params: &[f64], from: usize, to: usize| {
+            check_probabilities(&self.network, params, batch, from..to, false)
         };
         let Some((begin, end)) = self.candidate_range(batch.meta.slot) else {
             return check(&self.params, 0, batch.actions.len());
@@ -734,6 +721,40 @@ impl Learner {
             exploration: None,
         }
     }
+}
+
+/// Checks the recorded behaviour probabilities of `batch`'s steps `steps` against the
+/// policy at `params` (relative 1e-4), and with `greedy` that each action was the most
+/// probable one (the first of equals): catches an actor that sampled with other weights.
+pub fn check_probabilities(
+    network: &protocol::Network,
+    params: &[f64],
+    batch: &SlotBatchView<'_>,
+    steps: std::ops::Range<usize>,
+    greedy: bool,
+) -> Result<(), String> {
+    let (d, a) = (network.input_dim(), network.n_actions());
+    let from = steps.start;
+    let fwd = network.forward(params, &batch.inputs[from * d..steps.end * d]);
+    for t in steps {
+        let probs = &fwd.probs()[(t - from) * a..(t - from + 1) * a];
+        let (action, recorded) = (batch.actions[t] as usize, batch.behaviour_probs[t]);
+        let ours = probs[action];
+        if (f64::from(recorded) - ours).abs() > 1e-4 * ours {
+            return Err(format!(
+                "step {t}: behaviour probability {recorded} differs from the policy's {ours}"
+            ));
+        }
+        // The actor's argmax ran on the per-row kernel, this one on the batched forward:
+        // an action within 1e-9 of the best counts as the best.
+        let best = probs.iter().copied().fold(f64::MIN, f64::max);
+        if greedy && ours < best * (1.0 - 1e-9) {
+            return Err(format!(
+                "step {t}: action {action} (probability {ours}) is not the policy's most probable ({best})"
+            ));
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

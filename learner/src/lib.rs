@@ -12,7 +12,8 @@
 //! * [`adam`]: the one Adam that VPG, COPS-GD and the compatible baseline use.
 //! * [`batch`], [`baseline`]: returns, the three baselines, advantage centring.
 //! * [`metrics`]: the metrics row and `metrics.csv`.
-//! * [`service`]: handing out slots and collecting batches over a transport.
+//! * [`service`]: handing out slots and collecting batches over a transport; [`evaluation`]:
+//!   a round of evaluation episodes collected the same way.
 //! * [`session`]: the iteration loop both modes run: collect, update, metrics, checkpoints,
 //!   resume.
 //! * [`checkpoint`]: the learner's whole state in safetensors plus a sidecar.
@@ -28,6 +29,7 @@ pub mod cops_gd;
 pub mod driver;
 pub mod dual;
 pub mod es;
+pub mod evaluation;
 pub mod exploration;
 pub mod metrics;
 pub mod natural;

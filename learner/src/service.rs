@@ -6,11 +6,61 @@ use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use protocol::SlotBatchView;
 use protocol::transport::{
-    LearnerEvent, LearnerTransport, ReceivedBatch, TransportError, WorkReply,
+    LearnerEvent, LearnerTransport, ReceivedBatch, TransportError, Weights, WorkItem, WorkReply,
 };
 
 use crate::driver::Learner;
+
+/// What one round of slots hands out and accepts: the learner's next iteration, or an
+/// evaluation ([`crate::evaluation::EvalRound`]). [`WorkQueue::collect_iteration`] runs
+/// either with the same leases, re-queues and fault counting.
+pub trait RoundPlan {
+    fn iteration(&self) -> u64;
+    fn policy_version(&self) -> u64;
+    /// The weights message actors sample this round with.
+    fn weights(&self) -> Weights;
+    fn slots(&self) -> usize;
+    fn work_item(&self, slot: u32) -> WorkItem;
+    /// The network's input size and action count, which a batch must have.
+    fn dims(&self) -> (usize, usize);
+    /// Whether a well-addressed batch's content is what its slot should hold; a failure is
+    /// the slot's (its seed is fixed, so it repeats everywhere), named.
+    fn check_content(&self, batch: &SlotBatchView<'_>) -> Result<(), String>;
+    /// The seed a failed slot's error names.
+    fn seed(&self) -> u64;
+}
+
+impl RoundPlan for Learner {
+    fn iteration(&self) -> u64 {
+        Learner::iteration(self)
+    }
+    fn policy_version(&self) -> u64 {
+        Learner::policy_version(self)
+    }
+    fn weights(&self) -> Weights {
+        Learner::weights(self)
+    }
+    fn slots(&self) -> usize {
+        Learner::slots(self)
+    }
+    fn work_item(&self, slot: u32) -> WorkItem {
+        Learner::work_item(self, slot)
+    }
+    fn dims(&self) -> (usize, usize) {
+        (self.network().input_dim(), self.network().n_actions())
+    }
+    fn check_content(&self, view: &SlotBatchView<'_>) -> Result<(), String> {
+        view.validate()
+            .and_then(|()| view.validate_symbols(&self.spec().symbols))
+            .map_err(|e| e.to_string())
+            .and_then(|()| self.check_behaviour(view))
+    }
+    fn seed(&self) -> u64 {
+        Learner::seed(self)
+    }
+}
 
 /// Counters the shell reports as diagnostics.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -77,7 +127,7 @@ enum Fault {
 }
 
 /// The slots of one iteration while they are collected.
-struct Round<B> {
+struct Collecting<B> {
     /// Slots waiting for an actor, in order.
     queue: VecDeque<u32>,
     received: Vec<Option<B>>,
@@ -88,7 +138,7 @@ struct Round<B> {
     leased: Vec<Option<(Instant, u32)>>,
 }
 
-impl<B> Round<B> {
+impl<B> Collecting<B> {
     fn new(slots: usize) -> Self {
         Self {
             queue: (0..slots as u32).collect(),
@@ -123,7 +173,7 @@ fn requeue_where<B>(
 /// when not: its header's (the sender's), or its content's (the slot's).
 fn check_batch(
     batch: &impl ReceivedBatch,
-    learner: &Learner,
+    plan: &impl RoundPlan,
     policy_version: u64,
 ) -> Result<(), Fault> {
     let view = batch.view();
@@ -136,18 +186,12 @@ fn check_batch(
             view.meta.policy_version
         )));
     }
-    if view.input_dim != learner.network().input_dim()
-        || view.n_actions != learner.network().n_actions()
-    {
+    if (view.input_dim, view.n_actions) != plan.dims() {
         return Err(Fault::Actor(
             "input size or action count differ from the network's".into(),
         ));
     }
-    view.validate()
-        .and_then(|()| view.validate_symbols(&learner.spec().symbols))
-        .map_err(|e| e.to_string())
-        .and_then(|()| learner.check_behaviour(&view))
-        .map_err(Fault::Slot)
+    plan.check_content(&view).map_err(Fault::Slot)
 }
 
 impl WorkQueue {
@@ -193,14 +237,14 @@ impl WorkQueue {
         Ok(())
     }
 
-    /// Publishes the current weights (call [`Learner::begin_iteration`] first), hands out
-    /// every slot of the learner's next iteration,
+    /// Publishes the round's weights (for a learner, call [`Learner::begin_iteration`]
+    /// first), hands out every slot of the round (the learner's next iteration),
     /// and returns the checked batches in slot order. Gives up with
     /// [`ServiceError::Stopped`] once `stop` turns true (checked every `poll`).
     pub fn collect_iteration<T: LearnerTransport>(
         &mut self,
         transport: &mut T,
-        learner: &Learner,
+        learner: &impl RoundPlan,
         poll: Duration,
         stop: &AtomicBool,
     ) -> Result<Vec<T::Batch>, ServiceError> {
@@ -209,8 +253,8 @@ impl WorkQueue {
         transport.publish_weights(learner.weights())?;
         let item = |slot: u32| learner.work_item(slot);
         let slots = learner.slots();
-        let mut round: Round<T::Batch> = Round::new(slots);
-        let Round {
+        let mut round: Collecting<T::Batch> = Collecting::new(slots);
+        let Collecting {
             queue,
             received,
             outstanding,

@@ -7,13 +7,14 @@
 use iceoryx2::prelude::*;
 
 use crate::EnvSpec;
-use crate::transport::{TransportError, WorkItem, WorkReply};
+use crate::transport::{Evaluation, TransportError, WorkItem, WorkReply};
 
 /// The wire protocol's version; a peer with another one is refused. 3: the spec message
 /// carries the env's options (`CopsSpec.options`). 4: the spec declares observation
 /// symbols and a batch carries each step's (`docs/wire-protocol.md`, "Changes since
-/// version 3").
-pub const PROTOCOL_VERSION: u32 = 4;
+/// version 3"). 5: a work answer may ask for evaluation episodes, sampled or greedy
+/// ("Changes since version 4").
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// The header of a weights message: `n_candidates` parameter vectors of `n_params` floats.
 #[derive(
@@ -234,7 +235,19 @@ pub struct WorkAnswerMessage {
     /// Evolution strategies: the candidates `begin..end` to evaluate (both 0 otherwise).
     pub candidate_begin: u32,
     pub candidate_end: u32,
+    /// Evaluation: the episodes `begin..end` to run with the one policy the weights carry
+    /// (both 0 otherwise; never with candidates).
+    pub episode_begin: u32,
+    pub episode_end: u32,
+    /// Evaluation: how actions are chosen, [`CHOICE_SAMPLE`] or [`CHOICE_GREEDY`].
+    pub choice: u32,
+    pub reserved: u32,
 }
+
+/// [`WorkAnswerMessage::choice`]: actions sampled from the policy's softmax.
+pub const CHOICE_SAMPLE: u32 = 0;
+/// [`WorkAnswerMessage::choice`]: the most probable action (the first of equals).
+pub const CHOICE_GREEDY: u32 = 1;
 
 impl WorkAnswerMessage {
     /// The reply this message carries; an unknown kind or a work item no actor could sample
@@ -250,6 +263,17 @@ impl WorkAnswerMessage {
                         self.candidate_begin, self.candidate_end
                     ));
                 }
+                if self.episode_begin > self.episode_end {
+                    return Err(format!(
+                        "episodes {}..{} are reversed",
+                        self.episode_begin, self.episode_end
+                    ));
+                }
+                let greedy = match self.choice {
+                    CHOICE_SAMPLE => false,
+                    CHOICE_GREEDY => true,
+                    other => return Err(format!("unknown action choice {other}")),
+                };
                 let item = WorkItem {
                     iteration: self.iteration,
                     policy_version: self.policy_version,
@@ -259,6 +283,10 @@ impl WorkAnswerMessage {
                     seed: self.seed,
                     candidates: (self.candidate_end > self.candidate_begin)
                         .then_some((self.candidate_begin, self.candidate_end)),
+                    evaluation: (self.episode_end > self.episode_begin).then_some(Evaluation {
+                        episodes: (self.episode_begin, self.episode_end),
+                        greedy,
+                    }),
                 };
                 item.check()?;
                 Ok(WorkReply::Work(item))

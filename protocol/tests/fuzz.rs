@@ -206,6 +206,8 @@ proptest! {
         copies in prop_oneof![0u32..10, any::<u32>()],
         steps_per_copy in prop_oneof![0u32..10, any::<u32>()],
         candidates in (prop_oneof![0u32..5, any::<u32>()], prop_oneof![0u32..5, any::<u32>()]),
+        episodes in (prop_oneof![0u32..5, any::<u32>()], prop_oneof![0u32..5, any::<u32>()]),
+        choice in prop_oneof![0u32..3, any::<u32>()],
     ) {
         let message = WorkAnswerMessage {
             kind,
@@ -213,6 +215,9 @@ proptest! {
             steps_per_copy,
             candidate_begin: candidates.0,
             candidate_end: candidates.1,
+            episode_begin: episodes.0,
+            episode_end: episodes.1,
+            choice,
             ..WorkAnswerMessage::default()
         };
         match message.decode() {
@@ -222,7 +227,7 @@ proptest! {
             }
             Ok(_) => prop_assert!(kind == ANSWER_WAIT || kind == ANSWER_SHUTDOWN),
             Err(why) => prop_assert!(
-                ["kind", "copies", "steps", "candidates"].iter().any(|w| why.contains(w)),
+                ["kind", "copies", "steps", "candidates", "episodes", "choice"].iter().any(|w| why.contains(w)),
                 "{}", why
             ),
         }

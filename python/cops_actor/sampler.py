@@ -205,6 +205,31 @@ def sample_candidates(template, network: Network, population, seed: int, iterati
     return _batch(runs, spec.input_dim)
 
 
+def sample_episodes(template, network: Network, params, seed: int, begin: int, end: int,
+                    greedy: bool) -> Batch:
+    """Evaluation: episodes ``begin..end`` of the policy ``params``, episode i on
+    ``stream(seed, [i, purpose])``, actions sampled or, with ``greedy``, the most probable
+    (the first of equals): the episodes the Rust actor and ``launcher eval`` run."""
+    spec = template.spec()
+    runs = []
+    for i in range(begin, end):
+        run = _Copy(copy.deepcopy(template), stream(seed, [i, ENV_STREAM]),
+                    stream(seed, [i, POLICY_STREAM]), last_episode=True)
+        run.env.reset(run.env_rng)
+        runs.append(run)
+
+    def step_all(rows, active):
+        probs = network.probabilities(params, rows[active])
+        picks = []
+        for k, i in enumerate(active):
+            action = int(np.argmax(probs[k])) if greedy else runs[i].policy_rng.action(probs[k])
+            picks.append((action, float(np.float32(probs[k][action]))))
+        return picks
+
+    _episodes(runs, spec, step_all)
+    return _batch(runs, spec.input_dim)
+
+
 def _pick(network, params, row, run):
     probs = network.probabilities(params, row[None, :])[0]
     action = run.policy_rng.action(probs)

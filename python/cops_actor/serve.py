@@ -14,10 +14,10 @@ import iceoryx2 as iox2
 import numpy as np
 
 from .network import Network
-from .sampler import EnvFault, sample_candidates, sample_slot
+from .sampler import EnvFault, sample_candidates, sample_episodes, sample_slot
 from .services import leave_run, open_services, run_config
-from .wire import (CLOSED, DESCRIPTION, EVERY_ACTOR, HASH_SCHEME, PROTOCOL_VERSION, SHUTDOWN,
-                   WAIT, WORK, CopsWorkAnswer, CopsWorkRequest, batch_layout, spec_payload)
+from .wire import (CHOICE_GREEDY, CHOICE_SAMPLE, CLOSED, DESCRIPTION, EVERY_ACTOR, HASH_SCHEME,
+                   PROTOCOL_VERSION, SHUTDOWN, WAIT, WORK, CopsWorkAnswer, CopsWorkRequest, batch_layout, spec_payload)
 
 CENSUS_SECONDS = 1.0
 # Written to standard error after the first slot sent (the Rust twin's `FIRST_SLOT_LINE`):
@@ -317,7 +317,15 @@ def serve(env, run_id: str, actor_id: int, *, learner_wait=600.0, silence=120.0,
             if end.latest is None or end.latest[0] != answer.policy_version:
                 continue  # a stale answer: ask again
             _, candidates, params = end.latest
-            if answer.candidate_end > answer.candidate_begin:
+            if answer.episode_end > answer.episode_begin:
+                if answer.choice not in (CHOICE_SAMPLE, CHOICE_GREEDY):
+                    raise ServeError(f"work answer: unknown action choice {answer.choice}")
+                if candidates != 1 or answer.candidate_end > answer.candidate_begin:
+                    raise ServeError("work answer: evaluation episodes need one policy")
+                batch = sample_episodes(env, network, params[0], answer.seed,
+                                        answer.episode_begin, answer.episode_end,
+                                        answer.choice == CHOICE_GREEDY)
+            elif answer.candidate_end > answer.candidate_begin:
                 if answer.candidate_end > candidates:
                     raise ServeError(f"work answer: candidates up to {answer.candidate_end}, "
                                      f"the weights hold {candidates}")

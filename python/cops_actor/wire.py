@@ -4,7 +4,7 @@ layout."""
 
 import ctypes
 
-PROTOCOL_VERSION = 4
+PROTOCOL_VERSION = 5
 # The version the spec hash's text names (docs/wire-protocol.md, "The spec hash").
 HASH_SCHEME = 3
 # A step's observation symbol when nothing has been observed yet.
@@ -12,6 +12,8 @@ NO_OBSERVATION = 0xFFFF_FFFF
 # Answers addressed to every actor (with kind SHUTDOWN).
 EVERY_ACTOR = 0xFFFF_FFFF
 WORK, WAIT, SHUTDOWN = 0, 1, 2
+# How an evaluation work answer chooses actions (``CopsWorkAnswer.choice``).
+CHOICE_SAMPLE, CHOICE_GREEDY = 0, 1
 DESCRIPTION, CLOSED = 0, 1
 
 
@@ -100,6 +102,10 @@ class CopsWorkAnswer(_Payload):
         ("seed", ctypes.c_uint64),
         ("candidate_begin", ctypes.c_uint32),
         ("candidate_end", ctypes.c_uint32),
+        ("episode_begin", ctypes.c_uint32),
+        ("episode_end", ctypes.c_uint32),
+        ("choice", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
     ]
 
 

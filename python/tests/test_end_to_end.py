@@ -178,3 +178,39 @@ def test_an_env_that_always_fails_is_given_up_after_three_starts_and_quoted(tmp_
     assert "--- launcher: stopping the learner: no actor is left: actor 0 exited" \
         in (run_dir / "learner.log").read_text()
     assert not (run_dir / "metrics.csv").exists()
+
+
+def evaluate(run_dir, *flags):
+    out = subprocess.run(
+        [str(LAUNCHER), "eval", str(run_dir), "--episodes", "150", *flags], capture_output=True,
+        text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT / "python")})
+    assert out.returncode == 0, out.stderr
+    return out.stdout.strip().splitlines()[-1]
+
+
+@needs_build
+def test_a_python_envs_run_is_evaluated_by_its_own_actor_like_by_the_rust_one(tmp_path):
+    # `launcher eval` starts the run's own actor command (launch.toml): the Python Tiger's
+    # episodes are the Rust Tiger's, sampled and greedy, whatever the actor count.
+    sets = ("sampling.steps_per_iteration=1000", 'exploration.model="cts-timestep"',
+            "exploration.c=0.5")
+    run_dir = run(tmp_path, "python-eval", python_actor(tmp_path), iterations=4, sets=sets)
+    for greedy in ((), ("--greedy",)):
+        own = evaluate(run_dir, *greedy)
+        assert "custom:tiger after 4 iterations" in own and "150 episodes" in own, own
+        assert evaluate(run_dir, "--actors", "1", *greedy) == own
+        assert evaluate(run_dir, "--actor-cmd", str(RUST_TIGER), *greedy) == own
+    assert evaluate(run_dir) != evaluate(run_dir, "--greedy")
+
+
+@needs_build
+def test_an_actor_that_cannot_evaluate_is_named_and_leaves_nothing(tmp_path):
+    run_dir = run(tmp_path, "python-broken", python_actor(tmp_path), iterations=1)
+    broken = tmp_path / "broken-actor"
+    broken.write_text("#!/bin/sh\necho 'cannot open my simulator' >&2\nexit 4\n")
+    broken.chmod(broken.stat().st_mode | stat.S_IEXEC)
+    out = subprocess.run([str(LAUNCHER), "eval", str(run_dir), "--actor-cmd", str(broken)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1
+    last = out.stderr.strip().splitlines()[-1]
+    assert "exited before announcing their env" in last and "cannot open my simulator" in last

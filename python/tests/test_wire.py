@@ -16,13 +16,14 @@ def offsets(cls):
 def test_sizes_and_offsets_are_the_documented_ones():
     assert [ctypes.sizeof(c) for c in (CopsWeightsHeader, CopsBatchHeader, CopsSpec,
                                        CopsDescriptionHeader, CopsWorkRequest,
-                                       CopsWorkAnswer)] == [40, 136, 328, 16, 16, 56]
+                                       CopsWorkAnswer)] == [40, 136, 328, 16, 16, 72]
     assert offsets(CopsBatchHeader)["offsets"] == 64
     assert offsets(CopsBatchHeader)["n_steps"] == 48
     assert offsets(CopsSpec)["id"] == 56 and offsets(CopsSpec)["options"] == 120
     assert [offsets(CopsSpec)[f] for f in ("observation_symbols", "visible_symbols", "window",
                                            "actions_shown")] == [312, 316, 320, 324]
     assert offsets(CopsWorkAnswer)["seed"] == 40 and offsets(CopsWorkAnswer)["candidate_end"] == 52
+    assert offsets(CopsWorkAnswer)["episode_begin"] == 56 and offsets(CopsWorkAnswer)["choice"] == 64
     assert CopsBatchHeader.type_name() == "CopsBatchHeader"
 
 

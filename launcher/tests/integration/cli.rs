@@ -1376,6 +1376,28 @@ fn eval_and_plot_read_a_finished_run() {
         eval("300"),
         "the same seed gives the same evaluation"
     );
+    // Through actor processes (what a custom env's evaluation runs): the same episodes,
+    // sampled or greedy, over one actor or two.
+    let actor = std::path::Path::new(env!("CARGO_BIN_EXE_launcher")).with_file_name("actor");
+    let through_actors = |flags: &[&str]| {
+        let mut args = vec!["eval", dir.to_str().unwrap(), "--episodes", "300"];
+        args.extend(flags);
+        let out = launcher(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let cmd = ["--actor-cmd", actor.to_str().unwrap()];
+    assert_eq!(through_actors(&cmd), first);
+    let greedy = through_actors(&["--greedy"]);
+    assert!(greedy.contains("greedy") && greedy != first, "{greedy}");
+    assert_eq!(
+        through_actors(&[&cmd[..], &["--greedy", "--actors", "1"]].concat()),
+        greedy
+    );
     let out = launcher(&["plot", dir.to_str().unwrap()]);
     assert!(
         out.status.success(),

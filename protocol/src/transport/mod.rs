@@ -32,7 +32,23 @@ pub struct WorkItem {
     /// message carries, one episode each from the streams at `(seed, iteration, i)`
     /// (`copies` and `steps_per_copy` are then unused).
     pub candidates: Option<(u32, u32)>,
+    /// Evaluation: run episodes of the one policy the weights carry (`copies` and
+    /// `steps_per_copy` are then unused).
+    pub evaluation: Option<Evaluation>,
 }
+
+/// Evaluation work: episodes `begin..end`, episode i drawing from the streams at
+/// `(seed, i, purpose)` (the env's at purpose 0, the policy's at 1) with the policy's
+/// actions sampled, or its most probable ones when `greedy`. The same episodes, whoever
+/// runs them: what `launcher eval` reports for a built-in env in its own process.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Evaluation {
+    pub episodes: (u32, u32),
+    pub greedy: bool,
+}
+
+/// The most episodes one evaluation work item may ask for.
+pub const MAX_EVAL_EPISODES: u32 = 4096;
 
 /// The most environment copies one slot may step ([`WorkItem::copies`]).
 pub const MAX_COPIES: u32 = 4096;
@@ -45,6 +61,21 @@ impl WorkItem {
     /// sample (no copies, no steps, a slot larger than [`MAX_SLOT_STEPS`], an empty or
     /// reversed candidate range) instead of allocating whatever it says.
     pub fn check(&self) -> Result<(), String> {
+        if let Some(Evaluation {
+            episodes: (begin, end),
+            ..
+        }) = self.evaluation
+        {
+            if self.candidates.is_some() {
+                return Err("candidates and evaluation episodes in one work item".into());
+            }
+            if begin >= end || end - begin > MAX_EVAL_EPISODES {
+                return Err(format!(
+                    "episodes {begin}..{end} not 1..={MAX_EVAL_EPISODES} episodes"
+                ));
+            }
+            return Ok(());
+        }
         if let Some((begin, end)) = self.candidates {
             if begin >= end {
                 return Err(format!("candidates {begin}..{end} are empty"));
@@ -502,6 +533,7 @@ pub mod in_process {
                 steps_per_copy: 1,
                 seed: 1,
                 candidates: None,
+                evaluation: None,
             };
             learner.reply(3, WorkReply::Work(item)).unwrap();
             learner

@@ -334,6 +334,14 @@ impl LearnerTransport for IceoryxLearner {
                     answer.candidate_begin = begin;
                     answer.candidate_end = end;
                 }
+                if let Some(e) = item.evaluation {
+                    (answer.episode_begin, answer.episode_end) = e.episodes;
+                    answer.choice = if e.greedy {
+                        CHOICE_GREEDY
+                    } else {
+                        CHOICE_SAMPLE
+                    };
+                }
             }
         }
         self.answers

@@ -190,7 +190,7 @@ fn the_wire_layouts_are_as_documented() {
     );
     assert_eq!(size_of::<WorkRequestMessage>(), 16);
     assert_eq!(offset_of!(WorkRequestMessage, sequence), 8);
-    assert_eq!(size_of::<WorkAnswerMessage>(), 56);
+    assert_eq!(size_of::<WorkAnswerMessage>(), 72);
     assert_eq!(
         [
             offset_of!(WorkAnswerMessage, actor_id),
@@ -203,8 +203,11 @@ fn the_wire_layouts_are_as_documented() {
             offset_of!(WorkAnswerMessage, seed),
             offset_of!(WorkAnswerMessage, candidate_begin),
             offset_of!(WorkAnswerMessage, candidate_end),
+            offset_of!(WorkAnswerMessage, episode_begin),
+            offset_of!(WorkAnswerMessage, episode_end),
+            offset_of!(WorkAnswerMessage, choice),
         ],
-        [4, 8, 12, 16, 24, 32, 36, 40, 48, 52]
+        [4, 8, 12, 16, 24, 32, 36, 40, 48, 52, 56, 60, 64]
     );
     // The batch layout: arrays on word boundaries, in the documented order.
     let shape = BatchShape {
@@ -502,6 +505,7 @@ fn work_weights_and_a_batch_cross_between_two_threads_through_shared_memory() {
         steps_per_copy: 10,
         seed: 1,
         candidates: None,
+        evaluation: None,
     };
     learner
         .publish_weights(Weights {

@@ -3,6 +3,12 @@
 //! used): mean +- standard error of the returns. The policy is the stochastic one that was
 //! trained, or with `--greedy` its most probable action. For the evolution strategies the
 //! policy is the distribution's mean.
+//!
+//! A built-in env is stepped in this process; an env only its own actor can step (a
+//! `custom:` one, or any run given `--actor-cmd`) through actor processes ([`actors`]),
+//! with the same episodes, output and CSV.
+
+pub mod actors;
 
 use std::path::{Path, PathBuf};
 
@@ -70,19 +76,89 @@ pub fn run_config(run_dir: &Path) -> Result<RunConfig, ConfigError> {
         .map_err(|e| ConfigError(format!("{}: {}", path.display(), e.message().trim())))
 }
 
+/// Where an evaluation's episodes run.
+#[derive(Clone, Debug, Default)]
+pub struct Runner {
+    /// The actor command to step the env with; `None`: the run's own (`launch.toml`) for a
+    /// `custom:` env, this process for a built-in one.
+    pub actor_cmd: Option<PathBuf>,
+    /// Actor processes when actors run the episodes [default: the cores].
+    pub actors: Option<usize>,
+}
+
+/// A run's policy: its parameters, the file and iteration they come from, and the spec hash
+/// they were trained with (a checkpoint knows it; a kept policy file does not).
+pub struct Policy {
+    pub params: Vec<f64>,
+    pub path: PathBuf,
+    pub iteration: u64,
+    pub spec_hash: Option<u64>,
+}
+
 /// Evaluates the newest checkpoint of `run_dir` on `episodes` episodes seeded by `seed`,
-/// its actions chosen by `choice`.
+/// its actions chosen by `choice`, where `runner` says.
 pub fn evaluate(
     run_dir: &Path,
     episodes: usize,
     seed: u64,
     choice: ActionChoice,
+    runner: &Runner,
+    stop: &'static std::sync::atomic::AtomicBool,
 ) -> crate::Result<EvalReport> {
     let config = run_config(run_dir)?;
-    let (env, network, params, checkpoint, iteration) = policy_of(run_dir, &config)?;
     // Episode i draws from streams below this derived seed, never a training stream.
     let seed = protocol::Draw::coins(&mut protocol::stream_rng(seed, &[EVAL_STREAM]));
-    let results = run_network_episodes(&env, &network, &params, episodes, seed, choice);
+    let actor_cmd = runner.actor_cmd.clone().or_else(|| {
+        config
+            .env
+            .id
+            .starts_with("custom:")
+            .then(|| crate::launch::recorded_actor_cmd(run_dir))
+            .flatten()
+    });
+    let (results, checkpoint, iteration) = match actor_cmd {
+        Some(cmd) => {
+            crate::launch::check_actor_cmd(&cmd)?;
+            let actors = runner.actors.unwrap_or_else(|| {
+                std::thread::available_parallelism().map_or(2, std::num::NonZero::get)
+            });
+            let got = actors::run_episodes(
+                &config,
+                &run_dir.join("config.toml"),
+                &cmd,
+                actors,
+                episodes,
+                seed,
+                choice == ActionChoice::Greedy,
+                stop,
+                |network| load_policy(run_dir, &config, network),
+            )?;
+            let results = got
+                .outcomes
+                .iter()
+                .map(|o| actor::rollout::Episode {
+                    undiscounted_return: o.undiscounted_return,
+                    discounted_return: o.discounted_return,
+                    length: o.length,
+                    terminated: o.terminated,
+                })
+                .collect::<Vec<_>>();
+            (results, got.checkpoint, got.iteration)
+        }
+        None => {
+            if config.env.id.starts_with("custom:") {
+                crate::fail!(
+                    "env `{}` is served by its own actor and {} names none: give --actor-cmd PATH",
+                    config.env.id,
+                    run_dir.join("launch.toml").display()
+                );
+            }
+            let (env, network, policy) = policy_of(run_dir, &config)?;
+            let results =
+                run_network_episodes(&env, &network, &policy.params, episodes, seed, choice);
+            (results, policy.path, policy.iteration)
+        }
+    };
     let returns = MeanStderr::of(results.iter().map(|e| e.undiscounted_return));
     let disc = MeanStderr::of(results.iter().map(|e| e.discounted_return));
     Ok(EvalReport {
@@ -103,28 +179,40 @@ pub fn evaluate(
     })
 }
 
-/// The env, network and parameters of `run_dir`'s newest checkpoint.
+/// The env, network and policy of `run_dir`'s newest checkpoint (a built-in env).
 pub fn policy_of(
     run_dir: &Path,
     config: &RunConfig,
-) -> crate::Result<(actor::AnyEnv, Network, Vec<f64>, PathBuf, u64)> {
+) -> crate::Result<(actor::AnyEnv, Network, Policy)> {
     if config.env.id.starts_with("custom:") {
         crate::fail!(
-            "env `{}` is served by its own actor; eval runs the built-in environments only",
+            "env `{}` is served by its own actor; this runs the built-in environments only",
             config.env.id
         );
     }
     let env = actor::make_env(&config.env)?;
     let spec = actor::Env::spec(&env).clone();
     let network = Network::new(&config.network, spec.input_dim, spec.n_actions)?;
+    let policy = load_policy(run_dir, config, &network)?;
+    Ok((env, network, policy))
+}
+
+/// The parameters of `run_dir`'s newest checkpoint, or of its kept policy file, for
+/// `network`.
+fn load_policy(run_dir: &Path, config: &RunConfig, network: &Network) -> crate::Result<Policy> {
     let dir = CheckpointDir::new(run_dir, config.checkpoint.keep);
     let kept = run_dir.join(POLICY_FILE);
-    let (params, path, iteration) = match dir.latest()? {
-        Some(saved) => (saved.learner.params, saved.path, saved.learner.iteration),
+    let (params, path, iteration, spec_hash) = match dir.latest()? {
+        Some(saved) => (
+            saved.learner.params,
+            saved.path,
+            saved.learner.iteration,
+            Some(saved.spec_hash),
+        ),
         // A finished sweep run keeps no checkpoints, only its final policy.
         None if kept.exists() => {
             let (params, iteration) = read_policy(&kept)?;
-            (params, kept, iteration)
+            (params, kept, iteration, None)
         }
         None => crate::fail!(
             "no checkpoint in {} and no {POLICY_FILE} in {}",
@@ -139,7 +227,12 @@ pub fn policy_of(
         params.len(),
         network.n_params()
     );
-    Ok((env, network, params, path, iteration))
+    Ok(Policy {
+        params,
+        path,
+        iteration,
+        spec_hash,
+    })
 }
 
 /// Writes the parameters of `run_dir`'s newest checkpoint to `path` as a policy file
@@ -150,11 +243,11 @@ pub fn save_policy(run_dir: &Path, path: &Path) -> crate::Result<bool> {
     if config.env.id.starts_with("custom:") {
         return Ok(false);
     }
-    let (_, network, params, _, iteration) = policy_of(run_dir, &config)?;
+    let (_, network, policy) = policy_of(run_dir, &config)?;
     write_policy(
         path,
-        &params,
-        iteration,
+        &policy.params,
+        policy.iteration,
         network.blocks(),
         &[
             ("env", config.env.id.clone()),

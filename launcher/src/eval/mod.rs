@@ -197,6 +197,16 @@ pub fn policy_of(
     Ok((env, network, policy))
 }
 
+/// The network and policy of `run_dir`'s newest checkpoint for an env the caller holds (a
+/// user's own, trained with [`crate::run::train_env_in_process`]): evaluate it with
+/// [`actor::rollout::run_network_episodes`].
+pub fn policy_for(run_dir: &Path, spec: &protocol::EnvSpec) -> crate::Result<(Network, Policy)> {
+    let config = run_config(run_dir)?;
+    let network = Network::new(&config.network, spec.input_dim, spec.n_actions)?;
+    let policy = load_policy(run_dir, &config, &network)?;
+    Ok((network, policy))
+}
+
 /// The parameters of `run_dir`'s newest checkpoint, or of its kept policy file, for
 /// `network`.
 fn load_policy(run_dir: &Path, config: &RunConfig, network: &Network) -> crate::Result<Policy> {

@@ -5,10 +5,15 @@
 * :mod:`cops_actor.wire`: the payloads and headers as ctypes structures, with their iceoryx2
   type names, and the batch's word layout.
 * :mod:`cops_actor.env`: the environment interface, and the Tiger POMDP as an example.
+* :mod:`cops_actor.vec_env`: vectorised envs (all copies of a slot in one object), with
+  :mod:`cops_actor.vstreams` and :mod:`cops_actor.vec_sampler` behind them.
 """
 
 from .streams import Stream, stream
 from .env import Env, EnvSpec, SymbolSpec, Tiger
 from .wire import NO_OBSERVATION
+from .vstreams import VecStream
+from .vec_env import VecTiger
 
-__all__ = ["Stream", "stream", "Env", "EnvSpec", "SymbolSpec", "Tiger", "NO_OBSERVATION"]
+__all__ = ["Stream", "stream", "Env", "EnvSpec", "SymbolSpec", "Tiger", "NO_OBSERVATION",
+           "VecStream", "VecTiger"]

@@ -146,9 +146,116 @@ class GymEnv:
         return None
 
     def symbol(self):
+        return self._symbol_of(self.newest)
+
+    def _symbol_of(self, obs):
         if self._symbol is None:
             from .wire import NO_OBSERVATION
             return NO_OBSERVATION
         if self._kind == "Discrete" and self._args["symbol"] is None:
-            return int(self.newest) - self._space.start
-        return int(self._symbol(self.newest))
+            return int(obs) - self._space.start
+        return int(self._symbol(obs))
+
+
+class GymVecEnv:
+    """A Gymnasium vector env as a vectorised COPS env (:mod:`cops_actor.vec_env`): the
+    copies are its sub-environments, stepped by one ``step`` of the vector env.
+
+    ``make`` builds one Gymnasium env; the vector env is ``SyncVectorEnv`` (or, with
+    ``asynchronous``, ``AsyncVectorEnv``: each sub-env in its own process) of ``copies`` of
+    it with ``autoreset_mode=DISABLED``, or whatever ``make_vector(copies)`` builds (it must
+    have that autoreset mode). Observations, inputs, symbols, horizon and seeding are
+    :class:`GymEnv`'s: a copy's episode starts with ``reset(seed=s)``, s drawn from its
+    stream, so the batches are those of :class:`GymEnv` copies, value for value.
+
+    A vector env steps every sub-env together, but a slot's copies stop one by one; a copy
+    that has stopped is stepped with the first action and its result dropped (after a
+    reset, so that a terminated sub-env is never stepped). For ``--vec-env``, give
+    ``GymVecEnv.factory(make, name, ...)``.
+    """
+
+    def __init__(self, make, copies, name, *, asynchronous=False, make_vector=None,
+                 **options):
+        from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+
+        # One env of its own for the spec and the observation's codec.
+        self.codec = GymEnv(make, name, **options)
+        if make_vector is None:
+            kind = AsyncVectorEnv if asynchronous else SyncVectorEnv
+            self.vec = kind([make] * copies, autoreset_mode=AutoresetMode.DISABLED)
+        else:
+            self.vec = make_vector(copies)
+        mode = self.vec.metadata.get("autoreset_mode")
+        if mode != AutoresetMode.DISABLED:
+            raise ValueError(f"the vector env's autoreset_mode is {mode}, not DISABLED")
+        if self.vec.num_envs != copies:
+            raise ValueError(f"the vector env has {self.vec.num_envs} sub-envs, not {copies}")
+        self.copies = copies
+        self.rows = [deque(maxlen=options.get("history", 1)) for _ in range(copies)]
+        self.newest = [None] * copies
+        self.steps = np.zeros(copies, dtype=np.int64)
+        # Sub-envs whose episode ended and that were not reset since.
+        self.ended = np.zeros(copies, dtype=bool)
+        self.idle_action = int(self.codec.env.action_space.start)
+
+    @classmethod
+    def factory(cls, make, name, **options):
+        """``copies -> GymVecEnv``: what ``cops-actor --vec-env`` calls."""
+        return lambda copies: cls(make, copies, name, **options)
+
+    def spec(self):
+        return self.codec.spec()
+
+    def close(self):
+        self.vec.close()
+
+    def _observe(self, c, obs):
+        self.rows[c].appendleft(self.codec._row(obs))
+        self.newest[c] = obs
+
+    def _reset(self, mask, seeds):
+        obs, _ = self.vec.reset(seed=seeds, options={"reset_mask": mask})
+        self.ended[mask] = False
+        return obs
+
+    def reset(self, copies, rng):
+        seeds = [None] * self.copies
+        for c, s in zip(copies, rng.next_u64(copies) >> np.uint64(1)):
+            seeds[c] = int(s)
+        mask = np.zeros(self.copies, dtype=bool)
+        mask[copies] = True
+        obs = self._reset(mask, seeds)
+        for c in copies:
+            self.rows[c].clear()
+            self._observe(c, obs[c])
+        self.steps[copies] = 0
+
+    def step(self, copies, actions, rng):
+        if self.ended.any():
+            # Stopped copies whose last episode ended: fresh, never stepped while terminated.
+            self._reset(self.ended.copy(), [0] * self.copies)
+        full = np.full(self.copies, self.idle_action, dtype=np.int64)
+        full[copies] = actions
+        obs, reward, terminated, truncated, _ = self.vec.step(full)
+        self.steps[copies] += 1
+        horizon = self.codec.spec().horizon
+        term = np.asarray(terminated, dtype=bool)[copies]
+        cut = np.asarray(truncated, dtype=bool)[copies]
+        if horizon is not None:
+            cut |= self.steps[copies] >= horizon
+        cut &= ~term
+        self.ended |= np.asarray(terminated, dtype=bool) | np.asarray(truncated, dtype=bool)
+        self.ended[copies] |= cut
+        for c in copies:
+            self._observe(c, obs[c])
+        return np.asarray(reward, dtype=np.float64)[copies], term, cut
+
+    def write_inputs(self, copies, out):
+        out[:] = 0.0
+        w = self.codec.width
+        for k, c in enumerate(copies):
+            for r, row in enumerate(self.rows[c]):
+                out[k, r * w : (r + 1) * w] = row
+
+    def symbols(self, copies):
+        return np.array([self.codec._symbol_of(self.newest[c]) for c in copies], dtype=np.int64)

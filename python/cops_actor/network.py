@@ -80,28 +80,39 @@ class Network:
     def probabilities(self, params: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """``inputs`` ``[copies, input_dim]`` (float32) -> probabilities ``[copies,
         n_actions]`` (float64)."""
+        return self.bind(params)(inputs)
+
+    def bind(self, params: np.ndarray):
+        """:meth:`probabilities` at ``params``, as a function of the inputs alone: the
+        parameters are cut into layers once, not at every step."""
         params = np.asarray(params, dtype=np.float64)
         if params.shape != (self.n_params,):
             raise ValueError(f"{params.shape[0]} parameters, the network has {self.n_params}")
-        x = np.asarray(inputs, dtype=np.float32).astype(np.float64)
-        n = x.shape[0]
-        h = None
-        for l, layer in enumerate(self.layers):
-            w = params[layer.weights : layer.weights + layer.fan_in * layer.fan_out].reshape(
-                layer.fan_in, layer.fan_out
-            )
-            b = params[layer.bias : layer.bias + layer.fan_out]
-            if l == 0:
-                # [n, rows, fan_in]: the windows of each state.
-                starts = [r * self.stride for r in range(layer.rows)]
-                inp = np.stack([x[:, s : s + layer.fan_in] for s in starts], axis=1)
-            else:
-                inp = h.reshape(n, layer.rows, layer.fan_in)
-            y = inp @ w + b
-            h = 1.0 - 2.0 / (np.exp(2.0 * y) + 1.0)
-        h = h.reshape(n, self.features)
+        layers = [
+            (params[layer.weights : layer.weights + layer.fan_in * layer.fan_out].reshape(
+                layer.fan_in, layer.fan_out), params[layer.bias : layer.bias + layer.fan_out],
+             layer.rows, layer.fan_in)
+            for layer in self.layers
+        ]
         theta = params[self.theta :].reshape(self.features, self.n_actions)
-        z = h @ theta
-        z -= z.max(axis=1, keepdims=True)
-        e = np.exp(z)
-        return e / e.sum(axis=1, keepdims=True)
+        stride, features = self.stride, self.features
+
+        def probabilities(inputs: np.ndarray) -> np.ndarray:
+            x = np.asarray(inputs, dtype=np.float32).astype(np.float64)
+            n = x.shape[0]
+            h = None
+            for l, (w, b, rows, fan_in) in enumerate(layers):
+                if l == 0:
+                    # [n, rows, fan_in]: the windows of each state.
+                    starts = [r * stride for r in range(rows)]
+                    inp = np.stack([x[:, s : s + fan_in] for s in starts], axis=1)
+                else:
+                    inp = h.reshape(n, rows, fan_in)
+                y = inp @ w + b
+                h = 1.0 - 2.0 / (np.exp(2.0 * y) + 1.0)
+            z = h.reshape(n, features) @ theta
+            z -= z.max(axis=1, keepdims=True)
+            e = np.exp(z)
+            return e / e.sum(axis=1, keepdims=True)
+
+        return probabilities

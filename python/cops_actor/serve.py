@@ -14,7 +14,9 @@ import iceoryx2 as iox2
 import numpy as np
 
 from .network import Network
-from .sampler import EnvFault, sample_candidates, sample_episodes, sample_slot
+from . import sampler as per_object
+from . import vec_sampler
+from .sampler import EnvFault
 from .services import leave_run, open_services, run_config
 from .wire import (CHOICE_GREEDY, CHOICE_SAMPLE, CLOSED, DESCRIPTION, EVERY_ACTOR, HASH_SCHEME,
                    PROTOCOL_VERSION, SHUTDOWN, WAIT, WORK, CopsWorkAnswer, CopsWorkRequest, batch_layout, spec_payload)
@@ -247,11 +249,18 @@ class _End:
 
 
 def serve(env, run_id: str, actor_id: int, *, learner_wait=600.0, silence=120.0,
-          edit_batch=None) -> Report:
+          edit_batch=None, vectorised=False) -> Report:
     """Serves ``env`` as actor ``actor_id`` of run ``run_id`` until the learner says stop.
+    With ``vectorised``, ``env`` is a vectorised env's class or factory
+    (:mod:`cops_actor.vec_env`), called with the number of copies of each slot.
     ``edit_batch(header, raw_bytes, word_offsets)`` may change a batch before it is sent (for
     tests of the learner's checks)."""
-    spec = env.spec()
+    if vectorised:
+        make, sampling = env, vec_sampler
+        spec = make(1).spec()
+    else:
+        make, sampling = env, per_object
+        spec = env.spec()
     spec.validate()
     end = _End(run_id, actor_id)
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -322,18 +331,20 @@ def serve(env, run_id: str, actor_id: int, *, learner_wait=600.0, silence=120.0,
                     raise ServeError(f"work answer: unknown action choice {answer.choice}")
                 if candidates != 1 or answer.candidate_end > answer.candidate_begin:
                     raise ServeError("work answer: evaluation episodes need one policy")
-                batch = sample_episodes(env, network, params[0], answer.seed,
-                                        answer.episode_begin, answer.episode_end,
-                                        answer.choice == CHOICE_GREEDY)
+                batch = sampling.sample_episodes(make, network, params[0], answer.seed,
+                                                 answer.episode_begin, answer.episode_end,
+                                                 answer.choice == CHOICE_GREEDY)
             elif answer.candidate_end > answer.candidate_begin:
                 if answer.candidate_end > candidates:
                     raise ServeError(f"work answer: candidates up to {answer.candidate_end}, "
                                      f"the weights hold {candidates}")
-                batch = sample_candidates(env, network, params, answer.seed, answer.iteration,
-                                          answer.candidate_begin, answer.candidate_end)
+                batch = sampling.sample_candidates(make, network, params, answer.seed,
+                                                   answer.iteration, answer.candidate_begin,
+                                                   answer.candidate_end)
             else:
-                batch = sample_slot(env, network, params[0], answer.seed, answer.iteration,
-                                    answer.slot, answer.copies, answer.steps_per_copy)
+                batch = sampling.sample_slot(make, network, params[0], answer.seed,
+                                             answer.iteration, answer.slot, answer.copies,
+                                             answer.steps_per_copy)
             end.send(batch, answer, answer.policy_version, spec, edit_batch)
             report.slots += 1
             report.steps += batch.n_steps

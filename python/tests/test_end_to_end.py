@@ -27,6 +27,15 @@ def python_actor(tmp_path, name="tiger-actor"):
     return script
 
 
+def vec_actor(tmp_path):
+    """This interpreter serving the vectorised Tiger."""
+    script = tmp_path / "vec-tiger-actor"
+    script.write_text(f"#!/bin/sh\nexec {sys.executable} -m cops_actor --vec-env "
+                      "cops_actor.vec_env:VecTiger \"$@\"\n")
+    script.chmod(script.stat().st_mode | stat.S_IEXEC)
+    return script
+
+
 def mixed_actor(tmp_path):
     """Actor 0 in Python, every other one the Rust example."""
     script = tmp_path / "mixed-actor"
@@ -117,6 +126,8 @@ def test_with_the_exploration_bonus_python_and_rust_tigers_give_one_run_whatever
                              sets=sets)) == rust
     assert deterministic(run(tmp_path, "mixed-x", mixed_actor(tmp_path), actors=3,
                              iterations=6, sets=sets)) == rust
+    assert deterministic(run(tmp_path, "vec-x", vec_actor(tmp_path), iterations=6,
+                             sets=sets)) == rust
 
 
 @needs_build
@@ -138,6 +149,8 @@ def test_evolution_strategies_over_python_actors_give_the_rust_actors_metrics(tm
     rust = deterministic(run(tmp_path, "rust-cem", RUST_TIGER, iterations=4, sets=sets))
     assert len(rust) == 5
     assert deterministic(run(tmp_path, "python-cem", python_actor(tmp_path), iterations=4,
+                             sets=sets)) == rust
+    assert deterministic(run(tmp_path, "vec-cem", vec_actor(tmp_path), iterations=4,
                              sets=sets)) == rust
 
 
@@ -200,6 +213,7 @@ def test_a_python_envs_run_is_evaluated_by_its_own_actor_like_by_the_rust_one(tm
         assert "custom:tiger after 4 iterations" in own and "150 episodes" in own, own
         assert evaluate(run_dir, "--actors", "1", *greedy) == own
         assert evaluate(run_dir, "--actor-cmd", str(RUST_TIGER), *greedy) == own
+        assert evaluate(run_dir, "--actor-cmd", str(vec_actor(tmp_path)), *greedy) == own
     assert evaluate(run_dir) != evaluate(run_dir, "--greedy")
 
 

@@ -2,7 +2,7 @@
 //! Littman & Cassandra 1998), written against the `actor` library's public API only.
 //!
 //! ```sh
-//! cargo build --release --workspace --examples
+//! cargo build --release --example custom_actor
 //! target/release/launcher --actors 2 --actor-cmd target/release/examples/custom_actor \
 //!     --config tests/tiger.toml
 //! ```

@@ -1,7 +1,7 @@
 """Sampling speed of the Tiger actors, Rust against Python (per-object and vectorised), in
 one run of this script on one machine (a benchmark, not a test: it asserts nothing).
 
-    cargo build --release --workspace --examples
+    cargo build --release && cargo build --release --example custom_actor
     target/python-venv/bin/python python/bench_actors.py [--copies 32] [--iterations 12]
 
 Each variant trains Tiger with two actor processes (the learner and the launcher as for any
@@ -72,7 +72,7 @@ def main() -> None:
     args = parser.parse_args()
     for binary in (LAUNCHER, RUST_TIGER):
         if not binary.exists():
-            sys.exit(f"{binary} is missing: cargo build --release --workspace --examples")
+            sys.exit(f"{binary} is missing: cargo build --release && cargo build --release --example custom_actor")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         variants = [

@@ -16,7 +16,7 @@ RUST_TIGER = ROOT / "target" / "release" / "examples" / "custom_actor"
 
 needs_build = pytest.mark.skipif(
     not (LAUNCHER.exists() and RUST_TIGER.exists()),
-    reason="needs the release build (cargo build --release --workspace --examples)")
+    reason="needs the release build (cargo build --release && cargo build --release --example custom_actor)")
 
 
 def python_actor(tmp_path, name="tiger-actor"):

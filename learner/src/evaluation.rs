@@ -244,7 +244,7 @@ mod tests {
             ..SlotBatch::default()
         };
         assert_eq!(round.check_content(&batch.view()), Ok(()));
-        let outcomes = round.outcomes(&[batch.clone()]);
+        let outcomes = round.outcomes(std::slice::from_ref(&batch));
         assert_eq!(outcomes.len(), 2);
         assert_eq!(outcomes[0].undiscounted_return, 3.0);
         assert_eq!(outcomes[0].discounted_return, 1.0 + 0.5 * 2.0);

@@ -315,3 +315,53 @@ fn a_host_without_the_run_token_is_refused_on_both_sides() {
         files_left(&host.run_id)
     );
 }
+
+#[test]
+fn a_join_on_the_learners_own_host_is_refused_at_once_and_the_run_goes_on() {
+    // The natural first try: join from the learner's own machine. Its shared memory holds
+    // the run already; a gateway there would collide with the learner's services.
+    let scratch = ScratchDir::created("two-hosts", "same-host");
+    let host = learner_host("rocksample-4-4", 1000, 1, &scratch.join("a"));
+    let token = host.dir.join("token");
+    testkit::wait_until("the learner", Duration::from_secs(30), || {
+        token.exists()
+            && protocol::transport::iceoryx::live_nodes_of(&host.run_id)
+                .iter()
+                .any(|n| n == "learner")
+    });
+    let started = Instant::now();
+    let out = Command::new(binary("launcher"))
+        .args([
+            "join",
+            "--connect",
+            &host.endpoint,
+            "--run-id",
+            &host.run_id,
+        ])
+        .args(["--actors", "2", "--token-file"])
+        .arg(&token)
+        .arg("--run-dir")
+        .arg(scratch.join("b"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains(&format!("run {} has its learner on this host", host.run_id))
+            && stderr.contains("--actors"),
+        "{stderr}"
+    );
+    assert!(started.elapsed() < Duration::from_secs(10));
+    // Nothing of the join was started: no gateway joined, the run's learner is untouched.
+    assert!(remote_gateway_pid(&host.run_id).is_none());
+    assert!(!scratch.join("b").join("gateway.log").exists());
+    // SAFETY: kill(2) on our child.
+    unsafe { libc::kill(host.launcher.id() as i32, libc::SIGINT) };
+    let _ = host.launcher.wait_with_output();
+    assert!(
+        files_left(&host.run_id).is_empty(),
+        "{:?}",
+        files_left(&host.run_id)
+    );
+}

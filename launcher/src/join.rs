@@ -69,6 +69,19 @@ pub fn join(args: &JoinArgs, stop: &AtomicBool) -> Result<()> {
         )
         .into());
     }
+    let local_id = args.local_id.clone().unwrap_or_else(|| args.run_id.clone());
+    // On the learner's own host the run's shared memory is already here: a gateway would
+    // collide with the learner's services, and its actors would reach the learner directly.
+    if protocol::transport::iceoryx::live_nodes_of(&local_id)
+        .iter()
+        .any(|n| n == "learner")
+    {
+        return Err(crate::config::ConfigError(format!(
+            "run {} has its learner on this host: `launcher join` is for other hosts; here, add actors with `actor --run-id {} --actor-id N --config RUN_DIR/config.toml` (N above the launcher's), or start the run with more `--actors`",
+            args.run_id, local_id
+        ))
+        .into());
+    }
     let dir = args.run_dir.clone().unwrap_or_else(|| {
         PathBuf::from("runs").join(format!(
             "join__{}__{}",
@@ -82,7 +95,6 @@ pub fn join(args: &JoinArgs, stop: &AtomicBool) -> Result<()> {
         Some(cmd) => cmd.clone(),
         None => sibling_binary("actor")?,
     };
-    let local_id = args.local_id.clone().unwrap_or_else(|| args.run_id.clone());
     let mut command = Command::new(sibling_binary("gateway")?);
     command
         .arg("join")

@@ -81,8 +81,16 @@ pub struct WorkQueue {
     /// Header failures after which an actor is told to stop instead of given work.
     max_rejected: u32,
     header_failures: HashMap<u32, u32>,
+    /// Leases that expired in a row on each actor with no batch from it in between.
+    silent_leases: HashMap<u32, u32>,
     pub counters: ServiceCounters,
 }
+
+/// Leases in a row that may expire on one actor with no batch from it before it gets no
+/// more work. An actor that is merely slow cannot reach it (it asks for its next slot only
+/// after sending the last); one whose batches are lost on the way (a remote host whose link
+/// carries requests but not batches) would otherwise be handed slot after slot forever.
+pub const MAX_SILENT_LEASES: u32 = 2;
 
 impl Default for WorkQueue {
     fn default() -> Self {
@@ -157,13 +165,16 @@ fn requeue_where<B>(
     leased: &mut [Option<(Instant, u32)>],
     queue: &mut VecDeque<u32>,
     mut lost: impl FnMut(Instant, u32) -> bool,
-) -> Vec<usize> {
+) -> Vec<(usize, u32)> {
     let mut out = Vec::new();
     for slot in 0..received.len() {
-        if received[slot].is_none() && leased[slot].is_some_and(|(since, a)| lost(since, a)) {
+        if received[slot].is_none()
+            && let Some((since, actor)) = leased[slot]
+            && lost(since, actor)
+        {
             leased[slot] = None;
             queue.push_back(slot as u32);
-            out.push(slot);
+            out.push((slot, actor));
         }
     }
     out
@@ -202,6 +213,7 @@ impl WorkQueue {
             lease,
             max_rejected: DEFAULT_MAX_REJECTED,
             header_failures: HashMap::new(),
+            silent_leases: HashMap::new(),
             counters: ServiceCounters::default(),
         }
     }
@@ -216,6 +228,22 @@ impl WorkQueue {
         self.header_failures
             .get(&actor_id)
             .is_some_and(|&n| n >= self.max_rejected)
+            || self
+                .silent_leases
+                .get(&actor_id)
+                .is_some_and(|&n| n >= MAX_SILENT_LEASES)
+    }
+
+    /// Counts a lease that expired on `actor`; at [`MAX_SILENT_LEASES`] it gets no more work.
+    fn count_silent_lease(&mut self, actor: u32) {
+        let n = self.silent_leases.entry(actor).or_insert(0);
+        *n += 1;
+        if *n == MAX_SILENT_LEASES {
+            tracing::warn!(
+                "actor {actor} sent no batch for its last {n} slots ({} s each): it gets no more work and its slots go to the others (a remote actor: its host's link carries no batches; the gateway's log names the host)",
+                self.lease.as_secs_f64()
+            );
+        }
     }
 
     /// Records a request; an actor that asks again while waiting is not queued twice, and
@@ -268,9 +296,14 @@ impl WorkQueue {
             // Slots whose actor went quiet go back to the queue; a late batch from it is
             // still welcome if it comes first (a slot's content is fixed by its seed).
             let lease = self.lease;
-            for slot in requeue_where(received, leased, queue, |since, _| since.elapsed() > lease) {
-                tracing::warn!("iteration {iteration} slot {slot}: lease expired, re-queued");
+            for (slot, actor) in
+                requeue_where(received, leased, queue, |since, _| since.elapsed() > lease)
+            {
+                tracing::warn!(
+                    "iteration {iteration} slot {slot}: lease expired on actor {actor}, re-queued"
+                );
                 self.counters.slot_retries += 1;
+                self.count_silent_lease(actor);
             }
             while let (Some(&slot), Some(&actor)) = (queue.front(), self.waiting.front()) {
                 queue.pop_front();
@@ -279,6 +312,15 @@ impl WorkQueue {
                     continue;
                 }
                 self.waiting.pop_front();
+                if self.banned(actor) {
+                    // Given up on while it waited: told so, and the slot waits for another.
+                    queue.push_front(slot);
+                    match transport.reply(actor, WorkReply::Shutdown) {
+                        Ok(()) | Err(TransportError::Disconnected(_)) => {}
+                        Err(e) => return Err(e.into()),
+                    }
+                    continue;
+                }
                 match transport.reply(actor, WorkReply::Work(item(slot))) {
                     Ok(()) => leased[slot as usize] = Some((Instant::now(), actor)),
                     // The actor went away after asking: the slot waits for someone else.
@@ -294,7 +336,7 @@ impl WorkQueue {
                 Some(LearnerEvent::ActorGone { actor_id }) => {
                     // Its slots will never come: hand them out again now, not after the lease.
                     self.waiting.retain(|&a| a != actor_id);
-                    for slot in requeue_where(received, leased, queue, |_, a| a == actor_id) {
+                    for (slot, _) in requeue_where(received, leased, queue, |_, a| a == actor_id) {
                         tracing::warn!(
                             "iteration {iteration} slot {slot}: actor {actor_id} is gone, re-queued"
                         );
@@ -304,6 +346,8 @@ impl WorkQueue {
                 Some(LearnerEvent::Batch(batch)) => {
                     let view = batch.view();
                     let meta = view.meta;
+                    // Its batches arrive: whatever expired before was slowness, not loss.
+                    self.silent_leases.remove(&meta.actor_id);
                     let slot = meta.slot as usize;
                     let current = meta.iteration == iteration && slot < slots;
                     if !current {

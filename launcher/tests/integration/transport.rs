@@ -170,3 +170,67 @@ fn a_slot_taken_by_an_actor_that_dies_is_run_again_and_the_metrics_do_not_change
     );
     assert_eq!(got, expected);
 }
+
+#[test]
+fn an_actor_whose_batches_never_arrive_is_given_up_while_the_run_goes_on() {
+    // A remote host whose link carries its requests but not its batches: it asks, takes a
+    // slot, and nothing comes back. It must not be handed slots forever.
+    use protocol::transport::in_process::InProcessLearner;
+    use protocol::transport::{ActorTransport, WorkReply};
+    let config = config("fvrs-5-5-full", Algo::Trpo, 2, 5);
+    let expected = in_process_rows(&config, 1);
+    let env = actor::make_env(&config.env).unwrap();
+    let spec = actor::Env::spec(&env).clone();
+    let mut learner = Learner::new(
+        spec.clone(),
+        &config.network,
+        config.algorithm.clone(),
+        config.sampling.clone(),
+        config.run.seed,
+    )
+    .unwrap();
+    let mut transport = InProcessLearner::new();
+    let mut hole = transport.connect(9);
+    let black_hole = std::thread::spawn(move || {
+        let mut taken = 0;
+        loop {
+            match hole.request_work(Duration::from_secs(20)).unwrap() {
+                Some(WorkReply::Work(_)) => taken += 1,
+                Some(WorkReply::Wait) => hole.wait_for_work(Duration::from_millis(50)).unwrap(),
+                Some(WorkReply::Shutdown) => return (taken, std::time::Instant::now()),
+                None => panic!("the learner went silent"),
+            }
+        }
+    });
+    let mut good = transport.connect(0);
+    let network = Network::new(&config.network, spec.input_dim, spec.n_actions).unwrap();
+    let mut sampler = SlotSampler::new(env.clone(), network);
+    let worker = std::thread::spawn(move || {
+        run_actor(&mut good, &mut sampler, 0, ActorTimeouts::default()).unwrap()
+    });
+    let mut queue = WorkQueue::with_lease(Duration::from_millis(300));
+    let mut got = Vec::new();
+    for _ in 0..2 {
+        let batches = queue
+            .collect_iteration(
+                &mut transport,
+                &learner,
+                Duration::from_millis(50),
+                &AtomicBool::new(false),
+            )
+            .unwrap();
+        let views: Vec<_> = batches.iter().map(|b| b.view()).collect();
+        got.push(learner.step(&views).values());
+    }
+    let collected = std::time::Instant::now();
+    queue
+        .shutdown(&mut transport, 1, Duration::from_secs(30))
+        .unwrap();
+    worker.join().unwrap();
+    let (taken, told) = black_hole.join().unwrap();
+    // Given up while the run went on (not merely told at the end), after the slots it took
+    // within its first lease.
+    assert!(taken >= 1 && told < collected, "{taken} slots");
+    assert!(queue.counters.slot_retries >= taken as u64);
+    assert_eq!(got, expected);
+}

@@ -31,6 +31,24 @@ pub fn live_nodes(node: &Node<ipc::Service>) -> Option<Vec<String>> {
     Some(names)
 }
 
+/// The names of run `run_id`'s live nodes on this host (its shared memory), listed without
+/// joining the run; empty when none is alive or the run was never here.
+pub fn live_nodes_of(run_id: &str) -> Vec<String> {
+    let Ok(config) = run_config(run_id) else {
+        return Vec::new();
+    };
+    let mut names = Vec::new();
+    let _ = Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Alive(view) = &state
+            && let Some(details) = view.details()
+        {
+            names.push(details.name().as_str().to_string());
+        }
+        CallbackProgression::Continue
+    });
+    names
+}
+
 /// Call after this process dropped its end of run `run_id`: when no process of the run is
 /// left alive, removes every file of the run (iceoryx2 keeps a per-prefix management file by
 /// design, and dead nodes leave theirs). The last process out cleans up; returns how many

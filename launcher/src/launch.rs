@@ -357,15 +357,75 @@ fn invite(dir: &Path, run_id: &str, listen: &str) -> Result<()> {
             token
         }
     };
-    let port = listen.rsplit(':').next().unwrap_or("7447");
     protocol::say!(
         "listening for other hosts on {listen}; run token {token} (also in {})",
         path.display()
     );
+    let launcher = std::env::current_exe()
+        .map_or_else(|_| "launcher".to_string(), |p| p.display().to_string());
     protocol::say!(
-        "  join with: COPS_RUN_TOKEN={token} launcher join --connect tcp/THIS_HOST:{port} --run-id {run_id} --actors N"
+        "{}",
+        join_line(listen, run_id, &token, &launcher, &host_addresses())
     );
     Ok(())
+}
+
+/// What another host runs to join: the address listened on, or for a wildcard (`0.0.0.0`)
+/// the first of this host's addresses `addresses` (the others named), and this launcher.
+pub fn join_line(
+    listen: &str,
+    run_id: &str,
+    token: &str,
+    launcher: &str,
+    addresses: &[String],
+) -> String {
+    let spec = listen.strip_prefix("tcp/").unwrap_or(listen);
+    let (host, port) = spec.rsplit_once(':').unwrap_or((spec, "7447"));
+    let wildcard = matches!(host, "0.0.0.0" | "[::]" | "::");
+    let (host, also) = match (wildcard, addresses) {
+        (false, _) => (host.to_string(), String::new()),
+        (true, []) => (
+            "THIS_HOST".to_string(),
+            " (THIS_HOST: an address of this host the others reach)".to_string(),
+        ),
+        (true, [one]) => (one.clone(), String::new()),
+        (true, [first, rest @ ..]) => (
+            first.clone(),
+            format!(" (or this host's {})", rest.join(", ")),
+        ),
+    };
+    format!(
+        "  join with, on another host: COPS_RUN_TOKEN={token} {launcher} join --connect tcp/{host}:{port} --run-id {run_id} --actors N{also}"
+    )
+}
+
+/// This host's IPv4 addresses other hosts may reach (loopback left out), sorted.
+fn host_addresses() -> Vec<String> {
+    let mut out = Vec::new();
+    let mut list: *mut libc::ifaddrs = std::ptr::null_mut();
+    // SAFETY: getifaddrs(3) fills `list` with a linked list that we only read, each node's
+    // address checked for null and for its family before it is cast, and free once.
+    unsafe {
+        if libc::getifaddrs(&mut list) != 0 {
+            return out;
+        }
+        let mut node = list;
+        while !node.is_null() {
+            let ifa = &*node;
+            if !ifa.ifa_addr.is_null() && i32::from((*ifa.ifa_addr).sa_family) == libc::AF_INET {
+                let sin = &*(ifa.ifa_addr as *const libc::sockaddr_in);
+                let ip = std::net::Ipv4Addr::from(u32::from_be(sin.sin_addr.s_addr));
+                if !ip.is_loopback() {
+                    out.push(ip.to_string());
+                }
+            }
+            node = ifa.ifa_next;
+        }
+        libc::freeifaddrs(list);
+    }
+    out.sort();
+    out.dedup();
+    out
 }
 
 /// Actor threads and the learner in this process (`--actors 0`).
@@ -401,4 +461,31 @@ fn stopped_run(dir: &std::path::Path, resume_hint: &str) -> crate::Error {
         protocol::say!("{resume_hint}");
     }
     Stopped { done: Some(done) }.into()
+}
+
+#[cfg(test)]
+mod join_line_tests {
+    use super::join_line;
+
+    #[test]
+    fn the_join_line_names_the_address_listened_on_or_this_hosts_for_a_wildcard() {
+        let line = |listen, addrs: &[&str]| {
+            let addrs: Vec<String> = addrs.iter().map(|a| a.to_string()).collect();
+            join_line(listen, "R1", "T", "/opt/cops/launcher", &addrs)
+        };
+        let concrete = line("tcp/10.1.2.3:7447", &["192.168.0.9"]);
+        assert!(
+            concrete.contains("/opt/cops/launcher join --connect tcp/10.1.2.3:7447 --run-id R1")
+                && concrete.starts_with("  join with, on another host: COPS_RUN_TOKEN=T "),
+            "{concrete}"
+        );
+        let wild = line("tcp/0.0.0.0:9000", &["10.0.0.5", "172.17.0.1"]);
+        assert!(
+            wild.contains("--connect tcp/10.0.0.5:9000")
+                && wild.ends_with("(or this host's 172.17.0.1)"),
+            "{wild}"
+        );
+        assert!(line("tcp/0.0.0.0:9000", &[]).contains("tcp/THIS_HOST:9000"));
+        assert!(!line("tcp/0.0.0.0:9000", &["10.0.0.5"]).contains("THIS_HOST"));
+    }
 }

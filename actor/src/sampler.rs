@@ -230,54 +230,16 @@ impl<E: Env + Clone> SlotSampler<E> {
     /// Evaluation: episodes `begin..end` of the policy, one copy each in lockstep, episode
     /// i from [`crate::rollout::episode_streams`] at `(seed, i)`, staged in episode order.
     fn sample_episodes(&mut self, item: &WorkItem, e: Evaluation) -> Result<(), EnvFault> {
-        let p = self.network.n_params();
-        self.params.truncate(p);
         let (begin, end) = e.episodes;
-        let count = end.saturating_sub(begin) as usize;
-        let choice = ActionChoice::greedy_if(e.greedy);
-        let (env_rngs, mut policy_rngs): (Vec<_>, Vec<_>) = (begin..end)
+        let (env_rngs, policy_rngs) = (begin..end)
             .map(|i| episode_streams(item.seed, u64::from(i)))
             .unzip();
-        let mut envs = VecEnv::new(vec![self.env.clone(); count], env_rngs);
-        self.staging.resize_with(count, Staging::default);
-        self.staging.truncate(count);
-        for (c, s) in self.staging.iter_mut().enumerate() {
-            s.clear();
-            s.episode_starts.push(0);
-            envs.finish_after_episode(c);
-        }
-        let (d, a) = (self.network.input_dim(), self.network.n_actions());
-        let mut inputs = vec![0.0f32; count * d];
-        let mut probs = vec![0.0f64; a];
-        let mut actions = vec![0usize; count];
-        let mut picked = vec![0.0f32; count];
-        let mut symbols = vec![Symbol::NONE; count];
-        let mut outcomes = vec![CopyStep::default(); count];
-        let spec = self.env.spec().clone();
-        while envs.active() > 0 {
-            envs.write_inputs(&mut inputs);
-            for c in 0..count {
-                if !envs.is_active(c) {
-                    continue;
-                }
-                symbols[c] = envs.env(c).symbol();
-                let x = &inputs[c * d..(c + 1) * d];
-                self.network
-                    .probabilities(&self.params, x, &mut self.scratch, &mut probs);
-                actions[c] = choice.pick(&probs, &mut policy_rngs[c]);
-                picked[c] = probs[actions[c]] as f32;
-            }
-            envs.step(&actions, &mut outcomes);
-            for c in 0..count {
-                let out = outcomes[c];
-                if out.stepped {
-                    let row = &inputs[c * d..(c + 1) * d];
-                    let s = &mut self.staging[c];
-                    s.push(&spec, c, row, symbols[c], actions[c], out.step, picked[c])?;
-                }
-            }
-        }
-        Ok(())
+        self.lockstep(
+            env_rngs,
+            policy_rngs,
+            None,
+            ActionChoice::greedy_if(e.greedy),
+        )
     }
 
     /// Evolution strategies: one whole episode for each candidate `begin..end`, candidate
@@ -323,25 +285,40 @@ impl<E: Env + Clone> SlotSampler<E> {
     }
 
     fn sample_steps(&mut self, item: &WorkItem) -> Result<(), EnvFault> {
-        let p = self.network.n_params();
-        if self.params.len() != p {
-            // Gradient work after population weights cannot happen in one run; be safe.
-            self.params.resize(p, 0.0);
-        }
         let copies = item.copies.max(1) as usize;
         let quota = item.steps_per_copy.max(1) as usize;
         let path = |c: usize, purpose| [item.iteration, u64::from(item.slot), c as u64, purpose];
         let env_rngs = (0..copies)
             .map(|c| stream_rng(item.seed, &path(c, ENV_STREAM)))
             .collect();
-        let mut policy_rngs: Vec<_> = (0..copies)
+        let policy_rngs = (0..copies)
             .map(|c| stream_rng(item.seed, &path(c, POLICY_STREAM)))
             .collect();
+        self.lockstep(env_rngs, policy_rngs, Some(quota), ActionChoice::Sample)
+    }
+
+    /// Steps one copy per pair of streams in lockstep with the one policy held, staging each
+    /// copy's steps: with a `quota`, whole episodes until the copy has at least that many
+    /// steps; without, one episode each.
+    fn lockstep(
+        &mut self,
+        env_rngs: Vec<protocol::StreamRng>,
+        mut policy_rngs: Vec<protocol::StreamRng>,
+        quota: Option<usize>,
+        choice: ActionChoice,
+    ) -> Result<(), EnvFault> {
+        // Gradient work after population weights cannot happen in one run; be safe.
+        self.params.resize(self.network.n_params(), 0.0);
+        let copies = env_rngs.len();
         let mut envs = VecEnv::new(vec![self.env.clone(); copies], env_rngs);
         self.staging.resize_with(copies, Staging::default);
-        for s in &mut self.staging {
+        self.staging.truncate(copies);
+        for (c, s) in self.staging.iter_mut().enumerate() {
             s.clear();
             s.episode_starts.push(0);
+            if quota.is_none() {
+                envs.finish_after_episode(c);
+            }
         }
         let (d, a) = (self.network.input_dim(), self.network.n_actions());
         let mut inputs = vec![0.0f32; copies * d];
@@ -361,14 +338,16 @@ impl<E: Env + Clone> SlotSampler<E> {
                 let x = &inputs[c * d..(c + 1) * d];
                 self.network
                     .probabilities(&self.params, x, &mut self.scratch, &mut probs);
-                actions[c] = sample_action(&probs, &mut policy_rngs[c]);
+                actions[c] = choice.pick(&probs, &mut policy_rngs[c]);
                 picked[c] = probs[actions[c]] as f32;
             }
             // A copy whose quota this step reaches finishes the episode it is in: told before
             // the step, so that an episode ending on this very step is its last.
-            for c in 0..copies {
-                if envs.is_active(c) && self.staging[c].steps() + 1 >= quota {
-                    envs.finish_after_episode(c);
+            if let Some(quota) = quota {
+                for c in 0..copies {
+                    if envs.is_active(c) && self.staging[c].steps() + 1 >= quota {
+                        envs.finish_after_episode(c);
+                    }
                 }
             }
             envs.step(&actions, &mut outcomes);

@@ -160,16 +160,15 @@ def _batch(copies, input_dim) -> Batch:
     )
 
 
-def sample_slot(template, network: Network, params, seed: int, iteration: int, slot: int,
-                copies: int, steps_per_copy: int) -> Batch:
-    """The batch of one slot of gradient work, from deep copies of ``template``."""
+def _run_copies(template, network, params, seed, paths, quota=None, greedy=False) -> Batch:
+    """Deep copies of ``template``, copy c on ``stream(seed, paths[c] + [purpose])``, stepped
+    with the policy ``params``: with a ``quota``, whole episodes until a copy has that many
+    steps; without, one episode each (actions the most probable ones with ``greedy``)."""
     spec = template.spec()
-    quota = max(steps_per_copy, 1)
     runs = []
-    for c in range(max(copies, 1)):
-        path = lambda purpose: [iteration, slot, c, purpose]
-        run = _Copy(copy.deepcopy(template), stream(seed, path(ENV_STREAM)),
-                    stream(seed, path(POLICY_STREAM)))
+    for path in paths:
+        run = _Copy(copy.deepcopy(template), stream(seed, path + [ENV_STREAM]),
+                    stream(seed, path + [POLICY_STREAM]), last_episode=quota is None)
         run.env.reset(run.env_rng)
         runs.append(run)
 
@@ -178,14 +177,21 @@ def sample_slot(template, network: Network, params, seed: int, iteration: int, s
         picks = []
         for k, i in enumerate(active):
             c = runs[i]
-            action = c.policy_rng.action(probs[k])
-            if len(c.actions) + 1 >= quota:
+            action = int(np.argmax(probs[k])) if greedy else c.policy_rng.action(probs[k])
+            if quota is not None and len(c.actions) + 1 >= quota:
                 c.last_episode = True
             picks.append((action, float(np.float32(probs[k][action]))))
         return picks
 
     _episodes(runs, spec, step_all)
     return _batch(runs, spec.input_dim)
+
+
+def sample_slot(template, network: Network, params, seed: int, iteration: int, slot: int,
+                copies: int, steps_per_copy: int) -> Batch:
+    """The batch of one slot of gradient work, from deep copies of ``template``."""
+    paths = [[iteration, slot, c] for c in range(max(copies, 1))]
+    return _run_copies(template, network, params, seed, paths, quota=max(steps_per_copy, 1))
 
 
 def sample_candidates(template, network: Network, population, seed: int, iteration: int,
@@ -210,24 +216,8 @@ def sample_episodes(template, network: Network, params, seed: int, begin: int, e
     """Evaluation: episodes ``begin..end`` of the policy ``params``, episode i on
     ``stream(seed, [i, purpose])``, actions sampled or, with ``greedy``, the most probable
     (the first of equals): the episodes the Rust actor and ``launcher eval`` run."""
-    spec = template.spec()
-    runs = []
-    for i in range(begin, end):
-        run = _Copy(copy.deepcopy(template), stream(seed, [i, ENV_STREAM]),
-                    stream(seed, [i, POLICY_STREAM]), last_episode=True)
-        run.env.reset(run.env_rng)
-        runs.append(run)
-
-    def step_all(rows, active):
-        probs = network.probabilities(params, rows[active])
-        picks = []
-        for k, i in enumerate(active):
-            action = int(np.argmax(probs[k])) if greedy else runs[i].policy_rng.action(probs[k])
-            picks.append((action, float(np.float32(probs[k][action]))))
-        return picks
-
-    _episodes(runs, spec, step_all)
-    return _batch(runs, spec.input_dim)
+    paths = [[i] for i in range(begin, end)]
+    return _run_copies(template, network, params, seed, paths, greedy=greedy)
 
 
 def _pick(network, params, row, run):

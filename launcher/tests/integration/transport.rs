@@ -112,71 +112,13 @@ fn a_run_over_shared_memory_matches_the_in_process_run_bit_for_bit() {
     assert_eq!(got, expected);
 }
 
-#[test]
-fn a_slot_taken_by_an_actor_that_dies_is_run_again_and_the_metrics_do_not_change() {
-    use protocol::transport::ActorTransport;
+/// FVRS(5,5) over the in-process transport for two iterations with a lease of 300 ms:
+/// actor 9 (`misbehave`, on its own thread) beside a good actor 0. Returns the metrics, the
+/// queue (its counters) and what actor 9 returned, checked against the clean run's metrics.
+fn beside_a_good_actor<T: Send + 'static>(
+    misbehave: impl FnOnce(protocol::transport::in_process::InProcessActor) -> T + Send + 'static,
+) -> (WorkQueue, T, std::time::Instant) {
     use protocol::transport::in_process::InProcessLearner;
-    let config = config("fvrs-5-5-full", Algo::Trpo, 2, 5);
-    let expected = in_process_rows(&config, 1);
-
-    let env = actor::make_env(&config.env).unwrap();
-    let spec = actor::Env::spec(&env).clone();
-    let mut learner = Learner::new(
-        spec.clone(),
-        &config.network,
-        config.algorithm.clone(),
-        config.sampling.clone(),
-        config.run.seed,
-    )
-    .unwrap();
-    let mut transport = InProcessLearner::new();
-    // Actor 9 takes a slot and dies without a word.
-    let mut doomed = transport.connect(9);
-    let crash = std::thread::spawn(move || {
-        let reply = doomed.request_work(Duration::from_secs(10)).unwrap();
-        assert!(matches!(
-            reply,
-            Some(protocol::transport::WorkReply::Work(_))
-        ));
-    });
-    let mut good = transport.connect(0);
-    let network = Network::new(&config.network, spec.input_dim, spec.n_actions).unwrap();
-    let mut sampler = SlotSampler::new(env.clone(), network);
-    let worker = std::thread::spawn(move || {
-        run_actor(&mut good, &mut sampler, 0, ActorTimeouts::default()).unwrap()
-    });
-    let mut queue = WorkQueue::with_lease(Duration::from_millis(300));
-    let mut got = Vec::new();
-    for _ in 0..2 {
-        let batches = queue
-            .collect_iteration(
-                &mut transport,
-                &learner,
-                Duration::from_millis(50),
-                &AtomicBool::new(false),
-            )
-            .unwrap();
-        let views: Vec<_> = batches.iter().map(|b| b.view()).collect();
-        got.push(learner.step(&views).values());
-    }
-    queue
-        .shutdown(&mut transport, 1, Duration::from_secs(30))
-        .unwrap();
-    worker.join().unwrap();
-    crash.join().unwrap();
-    assert!(
-        queue.counters.slot_retries >= 1,
-        "the dead actor's slot was re-queued"
-    );
-    assert_eq!(got, expected);
-}
-
-#[test]
-fn an_actor_whose_batches_never_arrive_is_given_up_while_the_run_goes_on() {
-    // A remote host whose link carries its requests but not its batches: it asks, takes a
-    // slot, and nothing comes back. It must not be handed slots forever.
-    use protocol::transport::in_process::InProcessLearner;
-    use protocol::transport::{ActorTransport, WorkReply};
     let config = config("fvrs-5-5-full", Algo::Trpo, 2, 5);
     let expected = in_process_rows(&config, 1);
     let env = actor::make_env(&config.env).unwrap();
@@ -190,18 +132,8 @@ fn an_actor_whose_batches_never_arrive_is_given_up_while_the_run_goes_on() {
     )
     .unwrap();
     let mut transport = InProcessLearner::new();
-    let mut hole = transport.connect(9);
-    let black_hole = std::thread::spawn(move || {
-        let mut taken = 0;
-        loop {
-            match hole.request_work(Duration::from_secs(20)).unwrap() {
-                Some(WorkReply::Work(_)) => taken += 1,
-                Some(WorkReply::Wait) => hole.wait_for_work(Duration::from_millis(50)).unwrap(),
-                Some(WorkReply::Shutdown) => return (taken, std::time::Instant::now()),
-                None => panic!("the learner went silent"),
-            }
-        }
-    });
+    let bad = transport.connect(9);
+    let bad = std::thread::spawn(move || misbehave(bad));
     let mut good = transport.connect(0);
     let network = Network::new(&config.network, spec.input_dim, spec.n_actions).unwrap();
     let mut sampler = SlotSampler::new(env.clone(), network);
@@ -227,10 +159,43 @@ fn an_actor_whose_batches_never_arrive_is_given_up_while_the_run_goes_on() {
         .shutdown(&mut transport, 1, Duration::from_secs(30))
         .unwrap();
     worker.join().unwrap();
-    let (taken, told) = black_hole.join().unwrap();
+    let bad = bad.join().unwrap();
+    assert_eq!(got, expected);
+    (queue, bad, collected)
+}
+
+#[test]
+fn a_slot_taken_by_an_actor_that_dies_is_run_again_and_the_metrics_do_not_change() {
+    use protocol::transport::{ActorTransport, WorkReply};
+    // Actor 9 takes a slot and dies without a word.
+    let (queue, (), _) = beside_a_good_actor(|mut doomed| {
+        let reply = doomed.request_work(Duration::from_secs(10)).unwrap();
+        assert!(matches!(reply, Some(WorkReply::Work(_))));
+    });
+    assert!(
+        queue.counters.slot_retries >= 1,
+        "the dead actor's slot was re-queued"
+    );
+}
+
+#[test]
+fn an_actor_whose_batches_never_arrive_is_given_up_while_the_run_goes_on() {
+    // A remote host whose link carries its requests but not its batches: it asks, takes a
+    // slot, and nothing comes back. It must not be handed slots forever.
+    use protocol::transport::{ActorTransport, WorkReply};
+    let (queue, (taken, told), collected) = beside_a_good_actor(|mut hole| {
+        let mut taken = 0u64;
+        loop {
+            match hole.request_work(Duration::from_secs(20)).unwrap() {
+                Some(WorkReply::Work(_)) => taken += 1,
+                Some(WorkReply::Wait) => hole.wait_for_work(Duration::from_millis(50)).unwrap(),
+                Some(WorkReply::Shutdown) => return (taken, std::time::Instant::now()),
+                None => panic!("the learner went silent"),
+            }
+        }
+    });
     // Given up while the run went on (not merely told at the end), after the slots it took
     // within its first lease.
     assert!(taken >= 1 && told < collected, "{taken} slots");
-    assert!(queue.counters.slot_retries >= taken as u64);
-    assert_eq!(got, expected);
+    assert!(queue.counters.slot_retries >= taken);
 }
